@@ -1,0 +1,1 @@
+"""One module per ``tavn-gen`` subcommand: ``add_arguments(parser)`` and ``run(args)``."""

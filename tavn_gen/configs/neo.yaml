@@ -1,0 +1,85 @@
+# tavn-gen vehicle config: Asctec/RotorS NEO11 hexacopter with a VI-Sensor camera.
+# Units: SI, angles in radians (camera pitch in the comment only). Frames: DESIGN.md §1.
+name: neo
+prefix: tavn
+
+# Controller model (paper eq. 2). Identified from the plant simulator by
+# `tavn-gen identify` (roll/pitch step responses and a steady-speed drag run);
+# mav_control_rw's neo11 values were tau 0.257/0.259, k 0.75/0.78, K_D 0.01.
+model:
+  tau_roll: 0.257
+  k_roll: 0.75
+  tau_pitch: 0.259
+  k_pitch: 0.78
+  drag_kd: 0.01
+  g: 9.81
+
+# Box limits on u = [roll_cmd, pitch_cmd, yaw_rate_cmd, thrust_cmd].
+limits:
+  u_min: [-0.436, -0.436, -1.5, 5.0]
+  u_max: [0.436, 0.436, 1.5, 20.0]
+
+camera:
+  width: 752
+  height: 480
+  fx: 448.1
+  fy: 448.1
+  cx: 376.0
+  cy: 240.0
+  rate_hz: 30.0
+  p_cb: [0.15, 0.055, -0.06]
+  # R_BC = Ry(+20 deg) * R_opt: optical axis pitched 20 deg below body x.
+  R_bc:
+    - [0.0, -0.3420201433256687, 0.9396926207859084]
+    - [-1.0, 0.0, 0.0]
+    - [0.0, -0.9396926207859084, -0.3420201433256687]
+
+# Real-time NMPC tracker (paper eq. 5). Diagonal weights in state/control order.
+tracker:
+  N: 20
+  dt: 0.1
+  rk4_substeps: 2
+  Q: [80.0, 80.0, 120.0, 10.0, 10.0, 20.0, 80.0, 80.0, 100.0]
+  R: [50.0, 50.0, 10.0, 1.0]
+  P: [160.0, 160.0, 240.0, 20.0, 20.0, 40.0, 160.0, 160.0, 200.0]
+  qp_max_iter: 20
+
+# Optimal visual-servoing planner (paper eq. 4).
+planner:
+  N: 55
+  rk4_substeps: 2
+  Q: [0.5, 0.5, 0.5, 0.0, 0.0, 0.5, 0.1, 0.1, 0.1]
+  R: [20.0, 20.0, 5.0, 1.0]
+  h_x: 0.002
+  u_ref: [0.0, 0.0, 0.0, 9.81]
+  max_iter: 50
+  tol: 1.0e-8
+
+# Reference plant (DESIGN §5, RotorS neo11.xacro and mav_control_rw attitude PID).
+plant:
+  mass: 3.42
+  inertia: [0.060887, 0.0687913, 0.148916]
+  arm_length: 0.2895
+  rotor_angles_deg: [30.0, 90.0, 150.0, -150.0, -90.0, -30.0]
+  rotor_directions: [1, -1, 1, -1, 1, -1]   # +1 ccw, -1 cw (seen from above)
+  k_f: 1.269e-5
+  k_m: 0.016754
+  rotor_drag: 2.0673e-4
+  motor_tau: 0.0182
+  omega_max: 1047.2
+  dt: 0.001
+  attitude:
+    kp_roll: 70.0
+    kd_roll: 25.0
+    ki_roll: 2.0
+    kp_pitch: 70.0
+    kd_pitch: 22.0
+    ki_pitch: 2.0
+    kp_yaw_rate: 1.0
+    integrator_limit: 0.3
+
+# State-estimate noise (standard deviations), seeded per flight.
+sensors:
+  position_std: 0.01
+  attitude_std: 0.002
+  velocity_std: 0.02

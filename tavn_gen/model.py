@@ -1,0 +1,128 @@
+"""The controller model of the paper, symbolically (CasADi SX): eq. 2, RK4, eq. 4.d.
+
+This is the one place where the equations the controllers use are written down;
+code generation exports these functions.  An independent NumPy version for the
+regression tests lives in :mod:`tavn_gen.reference`.
+
+    ṗ = v
+    v̇ = R(φ,θ,ψ)(T e3 − T K_drag Rᵀ v) + f_ext + g,   K_drag = diag(K_D, K_D, 0)
+    φ̇ = (k_φ φ_cmd − φ)/τ_φ,  θ̇ = (k_θ θ_cmd − θ)/τ_θ,  ψ̇ = ψ̇_cmd
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .config import NU, NX, Config
+
+
+def rotation(roll, pitch, yaw):
+    """R = Rz(yaw) Ry(pitch) Rx(roll), symbolic."""
+    cr, sr = ca.cos(roll), ca.sin(roll)
+    cp, sp = ca.cos(pitch), ca.sin(pitch)
+    cy, sy = ca.cos(yaw), ca.sin(yaw)
+    return ca.vertcat(
+        ca.horzcat(cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        ca.horzcat(sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        ca.horzcat(-sp, cp * sr, cp * cr),
+    )
+
+
+def dynamics_expr(cfg: Config, x, u, f_ext):
+    """ẋ of eq. 2 as an SX expression."""
+    m = cfg.model
+    v = x[6:9]
+    R = rotation(x[3], x[4], x[5])
+    T = u[3]
+    v_body = R.T @ v
+    drag_body = ca.vertcat(m.drag_kd * v_body[0], m.drag_kd * v_body[1], 0)
+    thrust_body = ca.vertcat(0, 0, T) - T * drag_body
+    vdot = R @ thrust_body + f_ext + ca.DM([0.0, 0.0, -m.g])
+    return ca.vertcat(
+        v,
+        (m.k_roll * u[0] - x[3]) / m.tau_roll,
+        (m.k_pitch * u[1] - x[4]) / m.tau_pitch,
+        u[2],
+        vdot,
+    )
+
+
+def symbols():
+    return ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("f_ext", 3)
+
+
+def dynamics(cfg: Config) -> ca.Function:
+    """f(x, u, f_ext) -> ẋ."""
+    x, u, f = symbols()
+    return ca.Function("dynamics", [x, u, f], [dynamics_expr(cfg, x, u, f)],
+                       ["x", "u", "f_ext"], ["xdot"])
+
+
+def rk4_expr(cfg: Config, x, u, f_ext, h, substeps: int):
+    """Explicit RK4 over one interval of length h with ``substeps`` equal substeps."""
+    dt = h / substeps
+    for _ in range(substeps):
+        k1 = dynamics_expr(cfg, x, u, f_ext)
+        k2 = dynamics_expr(cfg, x + dt / 2 * k1, u, f_ext)
+        k3 = dynamics_expr(cfg, x + dt / 2 * k2, u, f_ext)
+        k4 = dynamics_expr(cfg, x + dt * k3, u, f_ext)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def discrete_step(cfg: Config, substeps: int) -> ca.Function:
+    """F(x, u, f_ext, h) -> x⁺, one RK4 interval of length h."""
+    x, u, f = symbols()
+    h = ca.SX.sym("h")
+    return ca.Function("discrete_step", [x, u, f, h], [rk4_expr(cfg, x, u, f, h, substeps)],
+                       ["x", "u", "f_ext", "h"], ["x_next"])
+
+
+def stage_sensitivities(cfg: Config, substeps: int, h: float | None = None,
+                        name: str = "stage") -> ca.Function:
+    """(x, u, f_ext[, h]) -> (x⁺, A = ∂x⁺/∂x, B = ∂x⁺/∂u): one interval and its Jacobians.
+
+    With ``h`` given it is fixed in the function (the tracker), else it is an input.
+    """
+    x, u, f = symbols()
+    hs = ca.SX.sym("h")
+    xn = rk4_expr(cfg, x, u, f, hs if h is None else float(h), substeps)
+    ins, names = [x, u, f], ["x", "u", "f_ext"]
+    if h is None:
+        ins.append(hs)
+        names.append("h")
+    return ca.Function(name, ins, [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)],
+                       names, ["x_next", "A", "B"])
+
+
+def camera_point_expr(cfg: Config, x, P_world):
+    """The world point in the camera optical frame (eq. 4.d, before projection)."""
+    c = cfg.camera
+    R = rotation(x[3], x[4], x[5])
+    R_bc = ca.DM(np.array(c.R_bc))
+    return R_bc.T @ (R.T @ (P_world - x[0:3]) - ca.DM(list(c.p_cb)))
+
+
+def projection_expr(cfg: Config, x, P_world):
+    c = cfg.camera
+    pc = camera_point_expr(cfg, x, P_world)
+    return ca.vertcat(c.fx * pc[0] / pc[2] + c.cx, c.fy * pc[1] / pc[2] + c.cy)
+
+
+def projection(cfg: Config) -> ca.Function:
+    """π(x, P_world) -> pixel (u, v)."""
+    x = ca.SX.sym("x", NX)
+    P = ca.SX.sym("P_world", 3)
+    return ca.Function("projection", [x, P], [projection_expr(cfg, x, P)],
+                       ["x", "P_world"], ["pixel"])
+
+
+def image_residual(cfg: Config) -> ca.Function:
+    """r(x, P_world, p_i) = H^½ (π(x, P) − p_i) and ∂r/∂x: ½ rᵀr is the ½ eᵀHe of eq. 4.c."""
+    x = ca.SX.sym("x", NX)
+    P = ca.SX.sym("P_world", 3)
+    pi = ca.SX.sym("p_i", 2)
+    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
+    r = sqrtH * (projection_expr(cfg, x, P) - pi)
+    return ca.Function("image_residual", [x, P, pi], [r, ca.jacobian(r, x)],
+                       ["x", "P_world", "p_i"], ["r", "J"])
