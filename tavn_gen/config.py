@@ -96,6 +96,7 @@ class PlannerConfig:
     R: tuple = _f(0.0, 1e8, length=NU, lo_open=True)
     h_x: float = _f(0.0, 1e6)
     u_ref: tuple = _f(-1e3, 1e3, length=NU)
+    pixel_target: tuple = _f(-1e6, 1e6, length=2)
     max_iter: int = _f(1, 10000)
     tol: float = _f(0.0, 1.0, lo_open=True)
     H: typing.Optional[tuple] = _opt(None, lo=0.0, hi=1e6, length=2,

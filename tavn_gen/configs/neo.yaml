@@ -52,6 +52,7 @@ planner:
   R: [20.0, 20.0, 5.0, 1.0]
   h_x: 0.002
   u_ref: [0.0, 0.0, 0.0, 9.81]
+  pixel_target: [376.0, 240.0]   # p_i of eq. 4.d: the principal point (d_T^C on the optical axis)
   max_iter: 50
   tol: 1.0e-8
 
