@@ -1,0 +1,217 @@
+"""Flight scenarios: YAML files loaded into validated, frozen dataclasses.
+
+A scenario fixes what a flight or an experiment needs besides the vehicle config:
+the start state, the target (an AprilTag on a wall), the desired view d_T^C, the
+detection noise on the goal (the paper's w ∈ R⁴ on x, y, z, yaw), the sensor-noise
+scale, wind and external-force disturbances, and the final times an experiment
+sweeps.  Validation follows :mod:`tavn_gen.config`: a missing or unknown key, a
+wrong type or a value out of range raises :class:`~tavn_gen.config.ConfigError`
+naming the key path, the value and the allowed range.
+
+The built-in ``paper-sim`` (``tavn_gen/scenarios/paper-sim.yaml``) is DESIGN §6.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .camera import Camera
+from .config import NX, Config, ConfigError, _build, _check_list, _check_number, _f, _opt
+from .goal import goal_pose, goal_state
+
+_HALF_PI = math.pi / 2
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    """The tag: centre in the world, yaw of its outward normal, black-square size, id."""
+    position: tuple = _f(-1e4, 1e4, length=3, doc="tag centre in the world (m)")
+    facing_yaw: float = _f(-10.0, 10.0, doc="yaw of the tag's outward normal (rad)")
+    size: float = _opt(1.0, lo=0.0, hi=100.0, lo_open=True, doc="black square side (m)")
+    tag_id: int = _opt(0, lo=0, hi=586, doc="AprilTag 36h11 id")
+
+
+@dataclass(frozen=True)
+class DetectionNoise:
+    """Standard deviations of the goal perturbation w (white, per trial)."""
+    position_std: tuple = _opt((0.0, 0.0, 0.0), lo=0.0, hi=10.0, length=3,
+                               doc="std of w_x, w_y, w_z (m)")
+    yaw_std: float = _opt(0.0, lo=0.0, hi=1.0, doc="std of w_yaw (rad)")
+
+    @property
+    def std(self) -> np.ndarray:
+        """(σ_x, σ_y, σ_z, σ_yaw)."""
+        return np.array([*self.position_std, self.yaw_std], dtype=float)
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Wind velocity in the world: mean plus a first-order Gauss-Markov gust."""
+    mean: tuple = _opt((0.0, 0.0, 0.0), lo=-100.0, hi=100.0, length=3, doc="m/s, world")
+    gust_std: float = _opt(0.0, lo=0.0, hi=50.0, doc="stationary std of each gust axis (m/s)")
+    gust_tau: float = _opt(1.0, lo=0.0, hi=1e4, lo_open=True, doc="gust correlation time (s)")
+
+
+@dataclass(frozen=True)
+class ExternalForce:
+    """External force on the vehicle in the world: constant plus a Gauss-Markov gust."""
+    constant: tuple = _opt((0.0, 0.0, 0.0), lo=-1e3, hi=1e3, length=3, doc="N, world")
+    gust_std: float = _opt(0.0, lo=0.0, hi=1e3, doc="stationary std of each axis (N)")
+    gust_tau: float = _opt(1.0, lo=0.0, hi=1e4, lo_open=True, doc="correlation time (s)")
+
+
+_NESTED = {"target": TargetSpec, "detection_noise": DetectionNoise, "wind": Wind,
+           "external_force": ExternalForce}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One validated scenario; see ``tavn_gen/scenarios/paper-sim.yaml``."""
+    name: str
+    start: tuple                      # x0, the 9-state [p, roll, pitch, yaw, v]
+    target: TargetSpec
+    desired_view: tuple               # d_T^C (m), z > 0
+    t_f_values: tuple                 # final times an experiment sweeps (s)
+    detection_noise: DetectionNoise = DetectionNoise()
+    sensor_noise_scale: float = 1.0
+    wind: Wind = Wind()
+    external_force: ExternalForce = ExternalForce()
+    extra_time: float = 3.0
+    trials: int = 10
+    source: str = field(default="<dict>", compare=False)
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The start state as a 9-array."""
+        return np.array(self.start, dtype=float)
+
+    @property
+    def target_world(self) -> np.ndarray:
+        """The true tag centre in the world."""
+        return np.array(self.target.position, dtype=float)
+
+    def nominal_goal(self, cfg: Config) -> np.ndarray:
+        """The noise-free goal 9-state (eq. 3 with the true target)."""
+        cam = Camera.from_config(cfg)
+        p, yaw = goal_pose(cam, self.target_world, self.target.facing_yaw, self.desired_view)
+        return goal_state(p, yaw)
+
+    def goal(self, cfg: Config, rng: np.random.Generator | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """(x_goal, target_world): the detected goal 9-state and the true tag centre.
+
+        With ``rng`` None the goal is noise-free; otherwise one draw
+        ``w = rng.normal(0, σ)`` (σ = detection_noise.std, 4 values) is added to the
+        goal's x, y, z, yaw.  The true target does not move.
+        """
+        x_goal = self.nominal_goal(cfg)
+        if rng is not None:
+            w = rng.normal(0.0, 1.0, 4) * self.detection_noise.std
+            x_goal[[0, 1, 2, 5]] += w
+        return x_goal, self.target_world
+
+    def nominal_speed(self, x_goal, t_f: float) -> float:
+        """s_nom = L1 distance between start and goal positions / t_f (DESIGN §4)."""
+        if not (math.isfinite(t_f) and t_f > 0):
+            raise ConfigError(f"t_f = {t_f!r} is out of range; allowed (0, inf)")
+        dp = np.abs(np.asarray(x_goal, float)[:3] - self.x0[:3]).sum()
+        return float(dp / t_f)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+    def hash(self) -> str:
+        """SHA-256 of the canonical JSON of the resolved scenario (no file path)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def from_dict(data: dict, source: str = "<dict>") -> Scenario:
+    """Build and validate a :class:`Scenario` from a plain mapping."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"scenario: expected a mapping, got {data!r}")
+    names = [f.name for f in dataclasses.fields(Scenario) if f.name != "source"]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
+    for req in ("name", "start", "target", "desired_view", "t_f_values"):
+        if req not in data:
+            raise ConfigError(f"{req}: missing key")
+    out: dict = {}
+    name = data["name"]
+    if not isinstance(name, str) or not name or len(name) > 64 or not all(
+            c.isalnum() or c in "_-" for c in name):
+        raise ConfigError(f"name = {name!r}: expected 1-64 letters, digits, _ or -")
+    out["name"] = name
+    start = _check_list("start", data["start"], dict(lo=-1e4, hi=1e4, lo_open=False,
+                                                     hi_open=False, length=NX))
+    for i, key in ((3, "roll"), (4, "pitch")):
+        if not abs(start[i]) < _HALF_PI:
+            raise ConfigError(f"start[{i}] ({key}) = {start[i]!r} is out of range; "
+                              f"allowed (-{_HALF_PI:g}, {_HALF_PI:g})")
+    out["start"] = start
+    d = _check_list("desired_view", data["desired_view"], dict(lo=-1e3, hi=1e3, lo_open=False,
+                                                               hi_open=False, length=3))
+    if not d[2] > 0:
+        raise ConfigError(f"desired_view[2] = {d[2]!r} is out of range; allowed (0, 1000] "
+                          "(the target must be in front of the camera)")
+    out["desired_view"] = d
+    tfs = data["t_f_values"]
+    if not isinstance(tfs, (list, tuple)) or not tfs:
+        raise ConfigError(f"t_f_values: expected a non-empty list of numbers, got {tfs!r}")
+    md = dict(lo=0.0, hi=1e3, lo_open=True, hi_open=False)
+    out["t_f_values"] = tuple(_check_number(f"t_f_values[{i}]", v, float, md)
+                              for i, v in enumerate(tfs))
+    for key, cls in _NESTED.items():
+        if key in data:
+            out[key] = _build(cls, data[key], key)
+    if "sensor_noise_scale" in data:
+        out["sensor_noise_scale"] = _check_number(
+            "sensor_noise_scale", data["sensor_noise_scale"], float,
+            dict(lo=0.0, hi=100.0, lo_open=False, hi_open=False))
+    if "extra_time" in data:
+        out["extra_time"] = _check_number("extra_time", data["extra_time"], float,
+                                          dict(lo=0.0, hi=1e3, lo_open=False, hi_open=False))
+    if "trials" in data:
+        out["trials"] = _check_number("trials", data["trials"], int,
+                                      dict(lo=1, hi=100000, lo_open=False, hi_open=False))
+    return Scenario(**out, source=source)
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("tavn_gen.scenarios").iterdir()
+                  if p.name.endswith(".yaml"))
+
+
+def load_scenario(name_or_path: str | Path = "paper-sim") -> Scenario:
+    """Load a scenario file, or a built-in scenario by name (default ``paper-sim``)."""
+    p = Path(name_or_path)
+    if p.suffix not in (".yaml", ".yml") and str(name_or_path) in builtin_names():
+        text = resources.files("tavn_gen.scenarios").joinpath(f"{name_or_path}.yaml").read_text()
+        source = f"builtin:{name_or_path}"
+    else:
+        if not p.is_file():
+            raise ConfigError(f"scenario: no such file {str(p)!r} (built-in scenarios: "
+                              f"{', '.join(builtin_names())})")
+        text = p.read_text()
+        source = str(p)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"scenario {source}: not valid YAML ({e})".replace("\n", " ")) from None
+    return from_dict(data, source)
+
+
+def default_dict(name: str = "paper-sim") -> dict:
+    """A built-in scenario as a plain mapping (for tests and user copies)."""
+    return yaml.safe_load(resources.files("tavn_gen.scenarios").joinpath(f"{name}.yaml").read_text())

@@ -1,0 +1,1 @@
+"""Built-in flight scenarios (YAML); load them with :func:`tavn_gen.scenario.load_scenario`."""
