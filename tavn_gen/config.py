@@ -140,6 +140,21 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
+class ObserverConfig:
+    """Disturbance observer (Kalman filter on p, v, f_ext); runs at the control period dt."""
+    dt: float = _f(0.0, 1.0, lo_open=True,
+                   doc="filter and control period (s); the flight loop runs at this rate")
+    q_vel: float = _f(0.0, 1e3, doc="process noise density on v ((m/s)/sqrt(s))")
+    q_force: float = _f(0.0, 1e3, doc="random-walk density on f_ext ((m/s^2)/sqrt(s))")
+    r_pos: float = _f(0.0, 10.0, lo_open=True, doc="measurement std of p (m)")
+    r_vel: float = _f(0.0, 10.0, lo_open=True, doc="measurement std of v (m/s)")
+    init_std_pos: float = _f(0.0, 1e3, lo_open=True, doc="initial std of p (m)")
+    init_std_vel: float = _f(0.0, 1e3, lo_open=True, doc="initial std of v (m/s)")
+    init_std_force: float = _f(0.0, 1e3, lo_open=True, doc="initial std of f_ext (m/s^2)")
+    f_max: float = _f(0.0, 100.0, lo_open=True, doc="clamp on |f_ext| (m/s^2)")
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole vehicle description; see ``tavn_gen/configs/neo.yaml``."""
     name: str
@@ -151,6 +166,7 @@ class Config:
     planner: PlannerConfig
     plant: PlantConfig
     sensors: SensorConfig
+    observer: ObserverConfig
     source: str = field(default="<dict>", compare=False)
 
     @property
@@ -184,7 +200,7 @@ class Config:
 _NESTED = {"attitude": AttitudeGains}
 _TOP = {"model": ModelConfig, "limits": LimitsConfig, "camera": CameraConfig,
         "tracker": TrackerConfig, "planner": PlannerConfig, "plant": PlantConfig,
-        "sensors": SensorConfig}
+        "sensors": SensorConfig, "observer": ObserverConfig}
 
 
 def _range_text(md) -> str:

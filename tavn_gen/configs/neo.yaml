@@ -84,3 +84,16 @@ sensors:
   position_std: 0.01
   attitude_std: 0.002
   velocity_std: 0.02
+
+# Disturbance observer: Kalman filter on [p, v, f_ext] (f_ext per unit mass, random walk),
+# fed with the state estimate; its f_ext goes to the tracker (paper eq. 5).
+observer:
+  dt: 0.01
+  q_vel: 0.3
+  q_force: 1.0
+  r_pos: 0.01
+  r_vel: 0.02
+  init_std_pos: 0.05
+  init_std_vel: 0.1
+  init_std_force: 1.0
+  f_max: 5.0
