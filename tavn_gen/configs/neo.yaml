@@ -89,8 +89,8 @@ sensors:
 # fed with the state estimate; its f_ext goes to the tracker (paper eq. 5).
 observer:
   dt: 0.01
-  q_vel: 0.3
-  q_force: 1.0
+  q_vel: 0.1
+  q_force: 0.3
   r_pos: 0.01
   r_vel: 0.02
   init_std_pos: 0.05

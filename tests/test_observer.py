@@ -1,0 +1,119 @@
+"""Disturbance observer: C (compiled standalone) vs the NumPy reference, convergence, errors."""
+import ctypes
+
+import numpy as np
+import pytest
+
+from tavn_gen import reference
+from tavn_gen.observer import (CObserver, ObserverError, ReferenceObserver, compile_standalone,
+                               observer_params)
+
+pytestmark = pytest.mark.compiler
+
+
+@pytest.fixture(scope="module")
+def libpath(tmp_path_factory):
+    # Compiling the C file on its own also proves it is standalone (no other sources needed).
+    return compile_standalone(tmp_path_factory.mktemp("obs"))
+
+
+def _random_params(rng, cfg):
+    return observer_params(cfg, dt=rng.uniform(0.005, 0.05), drag_kd=rng.uniform(0.0, 0.05),
+                           q_vel=rng.uniform(0.05, 1.0), q_force=rng.uniform(0.1, 3.0),
+                           r_pos=rng.uniform(0.005, 0.1), r_vel=rng.uniform(0.01, 0.2),
+                           init_std_force=rng.uniform(0.3, 3.0), f_max=rng.uniform(1.0, 6.0))
+
+
+def test_c_matches_numpy_reference(cfg, rng, libpath):
+    for trial in range(5):
+        params = _random_params(rng, cfg)
+        c, ref = CObserver(libpath, params), ReferenceObserver(params)
+        x = np.r_[rng.uniform(-10, 10, 3), rng.uniform(-0.3, 0.3, 2), rng.uniform(-3, 3), rng.normal(0, 1, 3)]
+        c.reset(x)
+        ref.reset(x)
+        clamps = 0
+        for k in range(400):
+            u = np.r_[rng.uniform(-0.4, 0.4, 2), rng.uniform(-1.5, 1.5), rng.uniform(5, 20)]
+            c.predict(u)
+            ref.predict(u)
+            # measurements that wander and jump, so that the clamp is exercised too
+            x = x + np.r_[rng.normal(0, 0.05, 3), rng.normal(0, 0.02, 3), rng.normal(0, 0.05, 3)]
+            if k % 97 == 50:
+                x[6:9] += rng.normal(0, 2.0, 3)
+            c.update(x)
+            ref.update(x)
+            clamps += ref.clamped
+            z, P = c.state()
+            np.testing.assert_allclose(z, ref.z, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(P, ref.P, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(c.force, ref.force, rtol=0, atol=1e-12)
+        assert np.linalg.norm(ref.force) <= params["f_max"] * (1 + 1e-12)
+        assert clamps > 0, "the random sequence should have hit the |f_ext| clamp"
+
+
+def test_converges_to_constant_force(cfg):
+    """On the controller model itself (RK4 truth, sensor noise), d → f_true within 2 s."""
+    params = observer_params(cfg)
+    obs = ReferenceObserver(params)
+    noise = np.random.default_rng(7)
+    f_true = np.array([0.8, -0.5, 0.3])
+    m = cfg.model
+    u = np.array([0.05, -0.04, 0.2, 9.9])
+    # start at the attitude the first-order model holds for this command, moving
+    x = np.array([1.0, 2.0, 5.0, m.k_roll * u[0], m.k_pitch * u[1], 0.3, 1.0, -0.5, 0.2])
+    std = np.r_[np.full(3, params["r_pos"]), np.zeros(3), np.full(3, params["r_vel"])]
+    obs.reset(x + noise.normal(0, 1, 9) * std)
+    dt = params["dt"]
+    est = []
+    for k in range(int(4.0 / dt)):
+        obs.predict(u)
+        x = reference.rk4(cfg, x, u, f_true, dt, 4)
+        obs.update(x + noise.normal(0, 1, 9) * std)
+        est.append(obs.force)
+    est = np.array(est)
+    errs = np.linalg.norm(est - f_true, axis=1)
+    t = dt * (1 + np.arange(len(errs)))
+    assert errs[0] > 0.5  # it did start far away
+    # stated convergence time: from 1 s on the error stays inside the noise band 0.2 m/s²,
+    # and the mean estimate over [2, 4] s is unbiased to 0.03 m/s² per axis
+    assert errs[t >= 1.0].max() < 0.2
+    np.testing.assert_allclose(est[t >= 2.0].mean(axis=0), f_true, atol=0.03)
+
+
+def test_nonfinite_input_rejected_state_unchanged(cfg, libpath):
+    c = CObserver(libpath, observer_params(cfg))
+    x = np.array([1.0, 2.0, 3.0, 0.01, -0.02, 0.5, 0.1, 0.2, -0.1])
+    c.reset(x)
+    c.predict([0, 0, 0, 9.81])
+    c.update(x)
+    before = c.raw_bytes()
+    z0, P0 = c.state()
+    for bad in (np.nan, np.inf, -np.inf):
+        for i in range(9):
+            y = x.copy()
+            y[i] = bad
+            assert c.update(y, raise_on_error=False) == 2
+            assert c.raw_bytes() == before
+        u = np.array([0, 0, 0, 9.81])
+        u[3] = bad
+        assert c.predict(u, raise_on_error=False) == 2
+        assert c.raw_bytes() == before
+    z1, P1 = c.state()
+    assert np.array_equal(z0, z1) and np.array_equal(P0, P1)
+    assert "non-finite" in c.status_string(2)
+    with pytest.raises(ObserverError, match="status 2"):
+        c.update(np.full(9, np.nan))
+
+
+def test_api_errors(cfg, libpath):
+    lib = ctypes.CDLL(str(libpath))
+    lib.tavn_observer_update.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    assert lib.tavn_observer_update(None, None) == 1
+    for key, bad in (("dt", 0.0), ("r_pos", 0.0), ("q_force", -1.0), ("f_max", np.nan)):
+        with pytest.raises(ObserverError, match="status 3"):
+            CObserver(libpath, observer_params(cfg, **{key: bad}))
+    c = CObserver(libpath, observer_params(cfg))
+    with pytest.raises(ObserverError, match="status 4"):
+        c.predict([0, 0, 0, 9.81])  # before reset
+    names = {c.status_string(s) for s in range(6)}
+    assert len(names) == 6 and "unknown" in c.status_string(99)
