@@ -1,0 +1,310 @@
+"""ctypes binding of a built ``lib<prefix>.so`` (no compile step at import).
+
+:class:`Tracker` wraps the RTI tracker, :class:`QP` the Riccati QP solver and
+:class:`ModelFunction` any CasADi-generated model function.  A non-zero C status
+raises :class:`TrackerError`, which carries the status code and its C string.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+from pathlib import Path
+
+import numpy as np
+
+OK = 0
+QP_MAX_ITER = 1
+QP_SINGULAR = 2
+QP_TERMINAL_SINGULAR = 3
+NONFINITE_RESULT = 4
+MODEL_ERROR = 5
+ERR_NULL = -1
+ERR_RANGE = -2
+ERR_NONFINITE_INPUT = -3
+ERR_NOT_INITIALIZED = -4
+ERR_ARGUMENT = -5
+ERR_INPUT_RANGE = -6
+
+_D = ctypes.POINTER(ctypes.c_double)
+_NULL = ctypes.cast(None, _D)
+
+
+class TrackerError(RuntimeError):
+    """A C call returned a non-zero status; ``u0`` holds the safe command when there is one."""
+
+    def __init__(self, call: str, status: int, message: str, u0=None):
+        super().__init__(f"{call}: status {status}: {message}")
+        self.call = call
+        self.status = status
+        self.message = message
+        self.u0 = u0
+
+
+def _vec(a, n: int, name: str):
+    a = np.ascontiguousarray(a, dtype=float).ravel()
+    if a.size != n:
+        raise ValueError(f"{name}: expected {n} values, got {a.size}")
+    return a
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_D)
+
+
+class Library:
+    """A built generated folder: the shared library and its manifest."""
+
+    def __init__(self, path):
+        path = Path(path)
+        folder = path if path.is_dir() else path.parent
+        manifests = sorted(folder.glob("*_manifest.json"))
+        if not manifests:
+            raise FileNotFoundError(f"no *_manifest.json in {folder}")
+        self.manifest = json.loads(manifests[0].read_text())
+        self.prefix = self.manifest["prefix"]
+        so = path if path.is_file() else folder / self.manifest["library"]["shared"]
+        if not so.is_file():
+            raise FileNotFoundError(f"{so} not found: run `make` in {folder} "
+                                    "(or `tavn-gen build --build`)")
+        self.path = so
+        self.folder = folder
+        self.lib = ctypes.CDLL(str(so))
+        self.nx = int(self.manifest["nx"])
+        self.nu = int(self.manifest["nu"])
+        f = self.fn("status_string")
+        f.restype = ctypes.c_char_p
+        f.argtypes = [ctypes.c_int]
+
+    def fn(self, name: str):
+        return getattr(self.lib, f"{self.prefix}_{name}")
+
+    def status_string(self, status: int) -> str:
+        return self.fn("status_string")(int(status)).decode()
+
+    def check(self, call: str, status: int, u0=None) -> int:
+        if status != OK:
+            raise TrackerError(call, status, self.status_string(status), u0)
+        return status
+
+
+def _lib(lib) -> Library:
+    return lib if isinstance(lib, Library) else Library(lib)
+
+
+class Tracker:
+    """The generated RTI NMPC tracker; the C struct lives in a Python-owned buffer."""
+
+    def __init__(self, lib):
+        self.L = _lib(lib)
+        L, p = self.L, self.L.prefix
+        self.nx, self.nu = L.nx, L.nu
+        self.N = int(L.manifest["tracker"]["N"])
+        self.dt = float(L.manifest["tracker"]["dt"])
+        size = L.fn("tracker_sizeof")()
+        self.sizeof = size
+        self._buf = (ctypes.c_double * (size // 8 + 1))()
+        self._t = ctypes.cast(self._buf, ctypes.c_void_p)
+        vp, ip = ctypes.c_void_p, ctypes.c_int
+        sig = {"init": [vp], "set_reference": [vp, ip, _D, _D], "set_disturbance": [vp, _D],
+               "preparation": [vp], "feedback": [vp, _D, _D], "step": [vp, _D, _D],
+               "shift": [vp], "get_solution": [vp, ip, _D, _D], "set_guess": [vp, ip, _D, _D],
+               "qp_info": [vp, ctypes.POINTER(ip), ctypes.POINTER(ip)]}
+        self._f = {}
+        for name, args in sig.items():
+            f = getattr(L.lib, f"{p}_tracker_{name}")
+            f.argtypes = args
+            f.restype = ctypes.c_int
+            self._f[name] = f
+        self.init()
+
+    @property
+    def handle(self):
+        """The struct's address (for C harnesses)."""
+        return self._t
+
+    def init(self):
+        self.L.check("init", self._f["init"](self._t))
+
+    def set_reference(self, k: int, x_ref, u_ref=None):
+        x = _vec(x_ref, self.nx, "x_ref")
+        u = None if u_ref is None else _vec(u_ref, self.nu, "u_ref")
+        self.L.check("set_reference", self._f["set_reference"](
+            self._t, int(k), _ptr(x), _NULL if u is None else _ptr(u)))
+
+    def set_references(self, X, U):
+        """X: (N+1, nx), U: (N, nu)."""
+        X = np.asarray(X, float)
+        U = np.asarray(U, float)
+        for k in range(self.N + 1):
+            self.set_reference(k, X[k], U[k] if k < self.N else None)
+
+    def set_disturbance(self, f_ext):
+        f = _vec(f_ext, 3, "f_ext")
+        self.L.check("set_disturbance", self._f["set_disturbance"](self._t, _ptr(f)))
+
+    def set_guess(self, k: int, x=None, u=None):
+        xa = None if x is None else _vec(x, self.nx, "x")
+        ua = None if u is None else _vec(u, self.nu, "u")
+        self.L.check("set_guess", self._f["set_guess"](
+            self._t, int(k), _NULL if xa is None else _ptr(xa), _NULL if ua is None else _ptr(ua)))
+
+    def preparation(self):
+        self.L.check("preparation", self._f["preparation"](self._t))
+
+    def _call_u(self, name, x0):
+        x = _vec(x0, self.nx, "x0")
+        u0 = np.zeros(self.nu)
+        s = self._f[name](self._t, _ptr(x), _ptr(u0))
+        return s, u0
+
+    def step_status(self, x0):
+        """(status, u0) of one real-time iteration, never raising."""
+        return self._call_u("step", x0)
+
+    def feedback(self, x0) -> np.ndarray:
+        s, u0 = self._call_u("feedback", x0)
+        self.L.check("feedback", s, u0)
+        return u0
+
+    def step(self, x0) -> np.ndarray:
+        """One real-time iteration; raises TrackerError (with .u0, the safe command) on a non-zero status."""
+        s, u0 = self._call_u("step", x0)
+        self.L.check("step", s, u0)
+        return u0
+
+    def shift(self):
+        self.L.check("shift", self._f["shift"](self._t))
+
+    def get_solution(self, k: int):
+        x = np.zeros(self.nx)
+        u = np.zeros(self.nu)
+        self.L.check("get_solution", self._f["get_solution"](self._t, int(k), _ptr(x), _ptr(u)))
+        return x, (u if k < self.N else None)
+
+    def solution(self):
+        """(X (N+1, nx), U (N, nu)) of the current plan."""
+        X = np.zeros((self.N + 1, self.nx))
+        U = np.zeros((self.N, self.nu))
+        for k in range(self.N + 1):
+            x, u = self.get_solution(k)
+            X[k] = x
+            if k < self.N:
+                U[k] = u
+        return X, U
+
+    def qp_info(self):
+        it, fb = ctypes.c_int(), ctypes.c_int()
+        self.L.check("qp_info", self._f["qp_info"](self._t, ctypes.byref(it), ctypes.byref(fb)))
+        return it.value, fb.value
+
+    def call_raw(self, name: str, *args) -> int:
+        """A raw C call (for tests of the API error paths)."""
+        return self._f[name](*args)
+
+
+def qp_structs(nx: int, nu: int):
+    """ctypes mirrors of tavn_qp_stage and tavn_qp (must match templates/c/tavn_qp.h)."""
+    d = ctypes.c_double
+
+    class Stage(ctypes.Structure):
+        _fields_ = [("A", d * (nx * nx)), ("B", d * (nx * nu)), ("b", d * nx),
+                    ("Q", d * (nx * nx)), ("R", d * (nu * nu)), ("q", d * nx), ("r", d * nu),
+                    ("lb", d * nu), ("ub", d * nu), ("dx", d * nx), ("du", d * nu),
+                    ("lam", d * nx), ("g", d * nu), ("act", ctypes.c_int * nu),
+                    ("P", d * (nx * nx)), ("p", d * nx), ("K", d * (nu * nx)), ("k", d * nu),
+                    ("L", d * (nu * nu)), ("Pi", d * (nx * nx)), ("Kn", d * (nu * nx)),
+                    ("Y", d * (nx * nx)), ("du_old", d * nu), ("d", d * nu)]
+
+    class Header(ctypes.Structure):
+        _fields_ = [("N", ctypes.c_int), ("max_iter", ctypes.c_int), ("terminal", ctypes.c_int),
+                    ("c", d * nx), ("factored", ctypes.c_int), ("iter", ctypes.c_int),
+                    ("factorizations", ctypes.c_int), ("fallback", ctypes.c_int),
+                    ("nu", d * nx), ("M", d * (nx * nx)), ("piv", ctypes.c_int * nx),
+                    ("hist", ctypes.c_ulonglong * 16), ("nhist", ctypes.c_int)]
+    return Stage, Header
+
+
+class QP:
+    """The Riccati active-set QP solver on caller-given stage data (column-major in C)."""
+
+    def __init__(self, lib, N: int, max_iter: int = 50):
+        self.L = _lib(lib)
+        nx, nu = self.L.nx, self.L.nu
+        self.nx, self.nu, self.N = nx, nu, N
+        Stage, Header = qp_structs(nx, nu)
+        if ctypes.sizeof(Stage) != self.L.fn("qp_sizeof_stage")() or \
+                ctypes.sizeof(Header) != self.L.fn("qp_sizeof")():
+            raise RuntimeError("ctypes layout of the QP structs does not match the library")
+        self.st = (Stage * (N + 1))()
+        self.h = Header()
+        for name in ("setup", "set_terminal", "factor", "solve_factored", "solve"):
+            getattr(self.L.lib, f"{self.L.prefix}_qp_{name}").restype = ctypes.c_int
+        self.L.check("qp_setup", self.L.fn("qp_setup")(ctypes.byref(self.h), N, max_iter))
+
+    def set_stage(self, k, Q=None, q=None, R=None, r=None, A=None, B=None, b=None, lb=None, ub=None):
+        s = self.st[k]
+        for name, val in (("Q", Q), ("q", q), ("R", R), ("r", r), ("A", A), ("B", B), ("b", b),
+                          ("lb", lb), ("ub", ub)):
+            if val is not None:
+                arr = np.asarray(val, float)
+                flat = arr.ravel(order="F") if arr.ndim == 2 else arr.ravel()
+                getattr(s, name)[:] = flat.tolist()
+
+    def set_terminal(self, c=None):
+        if c is None:
+            s = self.L.fn("qp_set_terminal")(ctypes.byref(self.h), None)
+        else:
+            arr = _vec(c, self.nx, "c")
+            s = self.L.fn("qp_set_terminal")(ctypes.byref(self.h), _ptr(arr))
+        self.L.check("qp_set_terminal", s)
+
+    def solve(self, dx0) -> int:
+        """Returns the status (0 or a solve outcome); API errors raise."""
+        x = _vec(dx0, self.nx, "dx0")
+        s = self.L.fn("qp_solve")(ctypes.byref(self.h), self.st, _ptr(x))
+        if s < 0:
+            self.L.check("qp_solve", s)
+        return s
+
+    def solution(self):
+        N, nx, nu = self.N, self.nx, self.nu
+        dx = np.array([list(self.st[k].dx) for k in range(N + 1)])
+        du = np.array([list(self.st[k].du) for k in range(N)])
+        lam = np.array([list(self.st[k].lam) for k in range(N + 1)])
+        g = np.array([list(self.st[k].g) for k in range(N)])
+        act = np.array([list(self.st[k].act) for k in range(N)])
+        return dict(dx=dx.reshape(N + 1, nx), du=du.reshape(N, nu), lam=lam, g=g, act=act,
+                    nu=np.array(list(self.h.nu)), iter=self.h.iter, fallback=self.h.fallback)
+
+
+class ModelFunction:
+    """A CasADi-generated function of the library, called with dense NumPy inputs."""
+
+    def __init__(self, lib, name: str):
+        self.L = _lib(lib)
+        spec = {f["name"]: f for f in self.L.manifest["functions"]}
+        full = name if name in spec else f"{self.L.prefix}_{name}"
+        self.spec = spec[full]
+        self.f = getattr(self.L.lib, full)
+        self.f.restype = ctypes.c_int
+        ll = ctypes.c_longlong
+        sz = [ll(), ll(), ll(), ll()]
+        work = getattr(self.L.lib, f"{full}_work")
+        work(*[ctypes.byref(v) for v in sz])
+        self.sz = [v.value for v in sz]
+
+    def __call__(self, *inputs):
+        ins = [np.ascontiguousarray(x, float).ravel() for x in inputs]
+        for (nm, n), x in zip(self.spec["inputs"], ins):
+            if x.size != n:
+                raise ValueError(f"{nm}: expected {n} values, got {x.size}")
+        outs = [np.zeros(r * c) for _, r, c in self.spec["outputs"]]
+        arg = (_D * max(self.sz[0], len(ins)))(*[_ptr(x) for x in ins])
+        res = (_D * max(self.sz[1], len(outs)))(*[_ptr(o) for o in outs])
+        iw = (ctypes.c_longlong * max(self.sz[2], 1))()
+        w = (ctypes.c_double * max(self.sz[3], 1))()
+        s = self.f(arg, res, iw, w, 0)
+        if s != 0:
+            raise RuntimeError(f"{self.spec['name']} returned {s}")
+        return [o.reshape((r, c), order="F") if c > 1 else o
+                for o, (_, r, c) in zip(outs, self.spec["outputs"])]

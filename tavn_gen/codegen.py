@@ -1,0 +1,188 @@
+"""Code generation: config → standalone C99 folder (DESIGN §7).
+
+A fixed pipeline: export the per-stage CasADi functions with ``casadi.CodeGenerator``,
+copy the plain C numerics of ``templates/c`` with the configured prefix substituted,
+render the explicit list of jinja2 templates (``StrictUndefined``), write the manifest
+and a ``.gitignore``.  Every file is byte-identical across builds (no timestamps,
+sorted JSON keys, files only rewritten when their content changes).
+"""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import jinja2
+
+from . import __version__, model
+from .config import CONTROL_ORDER, NU, NX, STATE_ORDER, Config
+
+# (template, output name with the literal prefix tavn_ substituted)
+TEMPLATES = (
+    ("tavn_config.h.j2", "tavn_config.h"),
+    ("tavn_tracker_params.h.j2", "tavn_tracker_params.h"),
+    ("Makefile.j2", "Makefile"),
+    ("README.md.j2", "README.md"),
+)
+
+_PRAGMA = ("/* tavn-gen: CasADi leaves some parameters unused. */\n"
+           "#if defined(__GNUC__)\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n#endif\n")
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    out: Path
+    files: tuple
+    manifest: dict
+
+
+def substitute_prefix(text: str, prefix: str) -> str:
+    """Whole-identifier replacement of ``tavn_`` / ``TAVN_`` by the configured prefix."""
+    if prefix == "tavn":
+        return text
+    text = re.sub(r"(?<![A-Za-z0-9_])tavn_", prefix + "_", text)
+    return re.sub(r"(?<![A-Za-z0-9_])TAVN_", prefix.upper() + "_", text)
+
+
+def _dense(f: ca.Function, name: str) -> ca.Function:
+    """The same function with dense outputs (column-major arrays in C)."""
+    ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    outs = [ca.densify(o) for o in f.call(ins)]
+    return ca.Function(name, ins, outs, f.name_in(), f.name_out())
+
+
+def model_functions(cfg: Config) -> list:
+    """The exported CasADi functions: one RK4 interval and its sensitivities, not the horizon."""
+    p = cfg.prefix
+    t = cfg.tracker
+    return [
+        _dense(model.stage_sensitivities(cfg, t.rk4_substeps, t.dt), f"{p}_tracker_stage"),
+        _dense(model.stage_sensitivities(cfg, cfg.planner.rk4_substeps), f"{p}_planner_stage"),
+        _dense(model.dynamics(cfg), f"{p}_dynamics"),
+        _dense(model.image_residual(cfg), f"{p}_image_residual"),
+    ]
+
+
+def _generate_casadi(cfg: Config) -> dict:
+    name = f"{cfg.prefix}_model"
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
+                                        "casadi_int": "long long int", "main": False,
+                                        "mex": False, "prefix": f"{cfg.prefix}_model_",
+                                        "verbose": False})
+    for f in model_functions(cfg):
+        cg.add(f)
+    with tempfile.TemporaryDirectory() as d:
+        cg.generate(d + "/")
+        c = (Path(d) / f"{name}.c").read_text()
+        h = (Path(d) / f"{name}.h").read_text()
+    if not h.endswith("\n"):
+        h += "\n"
+    return {f"{name}.c": _PRAGMA + c, f"{name}.h": h}
+
+
+def plain_sources() -> list:
+    """Names of the plain C sources and headers in templates/c (sorted)."""
+    root = resources.files("tavn_gen.templates.c")
+    return sorted(p.name for p in root.iterdir() if p.name.endswith((".c", ".h")))
+
+
+def _floats(v) -> str:
+    return ", ".join(repr(float(x)) for x in v)
+
+
+def manifest(cfg: Config, files: list) -> dict:
+    t, m, c = cfg.tracker, cfg.model, cfg.camera
+    return {
+        "prefix": cfg.prefix,
+        "name": cfg.name,
+        "generator_version": __version__,
+        "casadi_version": ca.__version__,
+        "config_hash": cfg.hash(),
+        "nx": NX,
+        "nu": NU,
+        "state_order": list(STATE_ORDER),
+        "control_order": list(CONTROL_ORDER),
+        "model": {"tau_roll": m.tau_roll, "k_roll": m.k_roll, "tau_pitch": m.tau_pitch,
+                  "k_pitch": m.k_pitch, "drag_kd": m.drag_kd, "g": m.g},
+        "camera": {"width": c.width, "height": c.height, "fx": c.fx, "fy": c.fy,
+                   "cx": c.cx, "cy": c.cy, "p_cb": list(c.p_cb),
+                   "R_bc": [list(r) for r in c.R_bc]},
+        "tracker": {"N": t.N, "dt": t.dt, "rk4_substeps": t.rk4_substeps, "Q": list(t.Q),
+                    "R": list(t.R), "P": list(t.P), "u_min": list(cfg.limits.u_min),
+                    "u_max": list(cfg.limits.u_max), "qp_max_iter": t.qp_max_iter,
+                    "qp_method": "riccati_primal_dual_active_set",
+                    "cost": "sum_k<N |x_k-x_ref_k|^2_Q + |u_k-u_ref_k|^2_R + |x_N-x_ref_N|^2_P"},
+        "functions": [{"name": f.name(),
+                       "inputs": [[f.name_in(i), f.size1_in(i) * f.size2_in(i)]
+                                  for i in range(f.n_in())],
+                       "outputs": [[f.name_out(i), f.size1_out(i), f.size2_out(i)]
+                                   for i in range(f.n_out())]}
+                      for f in model_functions(cfg)],
+        "library": {"static": f"lib{cfg.prefix}.a", "shared": f"lib{cfg.prefix}.so",
+                    "header": f"{cfg.prefix}_tracker.h"},
+        "files": sorted(files),
+    }
+
+
+def render(cfg: Config) -> dict:
+    """All generated files as {name: text}."""
+    p = cfg.prefix
+    files = _generate_casadi(cfg)
+    root = resources.files("tavn_gen.templates.c")
+    for name in plain_sources():
+        out = substitute_prefix(name, p)
+        files[out] = substitute_prefix(root.joinpath(name).read_text(), p)
+    names = sorted(set(files) | {substitute_prefix(o, p) for _, o in TEMPLATES}
+                   | {f"{p}_manifest.json", ".gitignore"})
+    ctx = {
+        "prefix": p, "PREFIX": p.upper(), "name": cfg.name, "version": __version__,
+        "config_hash": cfg.hash(), "nx": NX, "nu": NU, "t": cfg.tracker, "m": cfg.model,
+        "u_min": _floats(cfg.limits.u_min), "u_max": _floats(cfg.limits.u_max),
+        "Q": _floats(cfg.tracker.Q), "R": _floats(cfg.tracker.R), "P": _floats(cfg.tracker.P),
+        "g": repr(float(cfg.model.g)), "dt": repr(float(cfg.tracker.dt)),
+        "sources": sorted(n for n in names if n.endswith(".c")),
+        "headers": sorted(n for n in names if n.endswith(".h")),
+        "state_order": STATE_ORDER, "control_order": CONTROL_ORDER,
+    }
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(resources.files("tavn_gen.templates"))),
+                             undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
+                             autoescape=False)
+    for tpl, out in TEMPLATES:
+        files[substitute_prefix(out, p)] = env.get_template(tpl).render(**ctx)
+    files[".gitignore"] = "*.o\n*.a\n*.so\n"
+    files[f"{p}_manifest.json"] = json.dumps(manifest(cfg, names), indent=2, sort_keys=True) + "\n"
+    return files
+
+
+def generate(cfg: Config, out: str | Path) -> BuildResult:
+    """Write the generated folder (only files whose content changed are rewritten)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = render(cfg)
+    for name, text in sorted(files.items()):
+        path = out / name
+        data = text.encode()
+        if not path.is_file() or path.read_bytes() != data:
+            path.write_bytes(data)
+    return BuildResult(out, tuple(sorted(files)), json.loads(files[f"{cfg.prefix}_manifest.json"]))
+
+
+def compile_library(out: str | Path, jobs: int = 2, env: dict | None = None,
+                    make_args: tuple = ()) -> Path:
+    """Run ``make`` in a generated folder; returns the shared library's path."""
+    out = Path(out)
+    proc = subprocess.run(["make", "-C", str(out), f"-j{jobs}", *make_args], env=env,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"make in {out} failed:\n{proc.stdout}\n{proc.stderr}")
+    m = json.loads(next(out.glob("*_manifest.json")).read_text())
+    return out / m["library"]["shared"]
+
+
+def default_out(cfg: Config) -> Path:
+    return Path("generated") / cfg.name

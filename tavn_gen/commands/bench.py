@@ -1,0 +1,24 @@
+"""``tavn-gen bench tracker|planner``: time the generated C code against a peer solver."""
+from __future__ import annotations
+
+import importlib
+
+
+def add_arguments(p):
+    p.add_argument("target", choices=("tracker", "planner"), help="what to benchmark")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="vehicle config YAML, or a built-in name (default: neo)")
+    p.add_argument("--N", type=int, default=None, help="horizon (default: from the config)")
+    p.add_argument("--steps", type=int, default=2000, help="closed-loop steps to time")
+
+
+def run(args) -> int:
+    from ..cli import NotAvailable
+    name = f"tavn_gen.bench_{args.target}"
+    try:
+        mod = importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if e.name == name:
+            raise NotAvailable(f"'tavn-gen bench {args.target}' is not available yet") from None
+        raise
+    return mod.run(args)

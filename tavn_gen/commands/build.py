@@ -1,0 +1,26 @@
+"""``tavn-gen build``: generate the standalone C folder (and compile it with --build)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_arguments(p):
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="vehicle config YAML, or a built-in name (default: neo)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default: generated/<config name>/)")
+    p.add_argument("--build", action="store_true",
+                   help="also compile lib<prefix>.a and lib<prefix>.so with make")
+
+
+def run(args) -> int:
+    from ..codegen import compile_library, default_out, generate
+    from ..config import load_config
+    cfg = load_config(args.config)
+    out = Path(args.out) if args.out else default_out(cfg)
+    res = generate(cfg, out)
+    print(f"tavn-gen build: {len(res.files)} files in {out}/ (config_hash {cfg.hash()[:12]})")
+    if args.build:
+        so = compile_library(out)
+        print(f"tavn-gen build: built {so.parent / res.manifest['library']['static']} and {so}")
+    return 0
