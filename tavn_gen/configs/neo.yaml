@@ -4,14 +4,15 @@ name: neo
 prefix: tavn
 
 # Controller model (paper eq. 2). Identified from the plant simulator by
-# `tavn-gen identify` (roll/pitch step responses and a steady-speed drag run);
+# `tavn-gen identify` (roll/pitch step responses and constant-attitude drag
+# flights); values written by `tavn-gen identify --write FILE`.
 # mav_control_rw's neo11 values were tau 0.257/0.259, k 0.75/0.78, K_D 0.01.
 model:
-  tau_roll: 0.257
-  k_roll: 0.75
-  tau_pitch: 0.259
-  k_pitch: 0.78
-  drag_kd: 0.01
+  tau_roll: 0.3655
+  k_roll: 1.023
+  tau_pitch: 0.3225
+  k_pitch: 1.024
+  drag_kd: 0.02454
   g: 9.81
 
 # Box limits on u = [roll_cmd, pitch_cmd, yaw_rate_cmd, thrust_cmd].
