@@ -30,13 +30,15 @@ Integration scheme, one step of ``cfg.plant.dt`` (1 ms for the NEO):
    then the attitude by the exact quaternion exponential of the new rates, velocity
    from the step's acceleration, position from the new velocity.
 
-The fastest rigid-body mode of the closed loop is ~22 rad/s (the motor pole at
-55 rad/s is integrated exactly), so at 1 kHz the scheme's local error is ~1e-3 of a
-mode's change per step; the hover equilibrium is reproduced exactly.
+Linearised about hover, the NEO roll loop has poles at −25.9 ± 23.2j (PD with the
+motor lag), −3.15 and −0.029 (the integrator, nearly cancelled by its zero), so
+dt·|λ| ≤ 0.035 at 1 kHz: a 10° roll step of this plant stays within 0.25% of the
+continuous linearised loop (``tests/test_plant.py``), and the hover equilibrium is
+reproduced exactly (no drift).
 
 The inner loop is written with Python floats and :mod:`math`, unrolled over the
 three axes and the six rotors, because NumPy's per-call overhead on 3-vectors would
-dominate (10 s of flight at 1 kHz takes well under a second).
+dominate (10 s of flight at 1 kHz takes about 0.05 s on a 2-core shared machine).
 """
 from __future__ import annotations
 
