@@ -1,0 +1,131 @@
+"""``tavn-gen plan``: compute an OVS (or PBVS) trajectory for a scenario and write it as JSON.
+
+The OVS solver is chosen in one place, :func:`solve_plan`: IPOPT today; the generated C
+planner becomes the default there, with IPOPT as its fallback.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError, load_config
+from ..pbvs import interpolate
+from ..planner import PlanResult, pixel_errors, solve_ovs
+from ..scenario import load_scenario
+
+TF_MAX = 1000.0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--tf", type=float, required=True, metavar="S",
+                   help=f"final time t_f in seconds, in (0, {TF_MAX:g}]")
+    p.add_argument("--scenario", default="paper-sim", metavar="NAME|FILE",
+                   help="scenario YAML or built-in name (default: paper-sim)")
+    p.add_argument("--method", choices=("ovs", "pbvs"), default="ovs",
+                   help="ovs: the optimal planner (eq. 4); pbvs: linear interpolation")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="vehicle config YAML, or a built-in name (default: neo)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="perturb the detected goal with the scenario's detection noise "
+                        "(default: the noise-free goal)")
+    p.add_argument("--out", required=True, metavar="plan.json", help="output JSON file")
+    p.add_argument("--plot", default=None, metavar="plan.png", help="also write a figure")
+
+
+def solve_plan(cfg, x0, x_goal, target_world, t_f) -> PlanResult:
+    """The OVS solver used by the command (the one place to plug in the C planner)."""
+    return solve_ovs(cfg, x0, x_goal, target_world, t_f)
+
+
+def _list(a):
+    return np.asarray(a, float).tolist()
+
+
+def build_document(cfg, scen, method: str, t_f: float, seed=None):
+    """(document dict, ok flag) of one plan; see ``tavn-gen plan --help``."""
+    rng = None if seed is None else np.random.default_rng(seed)
+    x_goal, P = scen.goal(cfg, rng)
+    x0 = scen.x0
+    N = cfg.planner.N
+    pbvs = interpolate(x0, x_goal, t_f, N, g=cfg.model.g)
+    ok = True
+    baseline = None
+    if method == "ovs":
+        r = solve_plan(cfg, x0, x_goal, P, t_f)
+        ok = r.success
+        traj = r.trajectory if r.success else r.fallback
+        solver = {"name": r.solver, "status": r.status, "success": r.success,
+                  "iterations": r.iterations, "solve_time_s": r.solve_time_s,
+                  "objective": r.objective, "cost_terms": r.cost_terms,
+                  "constraint_violation": r.constraint_violation, "kkt": r.kkt,
+                  "fallback_used": not r.success}
+        be = pixel_errors(cfg, pbvs, P)
+        bn = np.linalg.norm(be, axis=1)
+        baseline = {"method": "pbvs", "x": _list(pbvs.x), "pixel_error": _list(be),
+                    "avg_px": float(bn.mean()), "max_px": float(bn.max())}
+        x_goal_used = r.x_goal
+    else:
+        traj = pbvs
+        solver = {"name": "interpolation", "status": "ok", "success": True, "iterations": 0,
+                  "solve_time_s": 0.0, "objective": None, "fallback_used": False}
+        x_goal_used = pbvs.x[-1]
+    e = pixel_errors(cfg, traj, P)
+    n = np.linalg.norm(e, axis=1)
+    u = traj.u
+    doc = {
+        "format": "tavn-gen plan 1",
+        "method": method if ok else "pbvs-fallback",
+        "problem": {
+            "config_hash": cfg.hash(), "config_source": cfg.source,
+            "scenario": scen.name, "scenario_hash": scen.hash(), "scenario_source": scen.source,
+            "seed": seed, "x0": _list(x0), "goal": _list(x_goal_used), "target": _list(P),
+            "t_f": t_f, "N": N, "s_nom": scen.nominal_speed(x_goal, t_f),
+            "rk4_substeps": cfg.planner.rk4_substeps,
+            "weights": {"Q": list(cfg.planner.Q), "R": list(cfg.planner.R),
+                        "H": _list(cfg.H.diagonal()), "u_ref": list(cfg.planner.u_ref),
+                        "pixel_target": list(cfg.planner.pixel_target)},
+            "u_min": _list(cfg.u_min), "u_max": _list(cfg.u_max),
+        },
+        "solver": solver,
+        "t": _list(traj.t), "x": _list(traj.x), "u": _list(u),
+        "pixel_error": _list(e), "pixel_error_norm": _list(n),
+        "summary": {"avg_px": float(n.mean()), "max_px": float(n.max()),
+                    "rms_thrust": float(np.sqrt(np.mean(u[:, 3] ** 2))),
+                    "rms_roll_cmd_deg": float(np.degrees(np.sqrt(np.mean(u[:, 0] ** 2)))),
+                    "rms_pitch_cmd_deg": float(np.degrees(np.sqrt(np.mean(u[:, 1] ** 2)))),
+                    "rms_yaw_rate_cmd": float(np.sqrt(np.mean(u[:, 2] ** 2)))},
+    }
+    if baseline is not None:
+        doc["baseline"] = baseline
+    return doc, ok
+
+
+def run(args) -> int:
+    tf = args.tf
+    if not (math.isfinite(tf) and 0.0 < tf <= TF_MAX):
+        raise ConfigError(f"--tf = {tf!r} is out of range; allowed (0, {TF_MAX:g}] s")
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise ConfigError(f"--out {str(out)!r}: directory {str(out.parent)!r} does not exist")
+    if args.plot is not None and not Path(args.plot).parent.is_dir():
+        raise ConfigError(f"--plot {args.plot!r}: directory does not exist")
+    cfg = load_config(args.config)
+    scen = load_scenario(args.scenario)
+    doc, ok = build_document(cfg, scen, args.method, float(tf), args.seed)
+    out.write_text(json.dumps(doc, indent=1) + "\n")
+    if args.plot is not None:
+        from ..plots import plot_plan
+        plot_plan(doc, args.plot)
+    s, sv = doc["summary"], doc["solver"]
+    print(f"{doc['method']} t_f={tf:g}s: {sv['name']} {sv['status']} "
+          f"({sv['iterations']} it, {sv['solve_time_s'] * 1e3:.0f} ms); pixel error avg "
+          f"{s['avg_px']:.1f} px, max {s['max_px']:.1f} px -> {out}")
+    if not ok:
+        print(f"tavn-gen plan: warning: {sv['name']} failed ({sv['status']}); wrote the PBVS "
+              "interpolation instead", file=sys.stderr)
+        return 1
+    return 0
