@@ -47,14 +47,15 @@ tracker:
 
 # Optimal visual-servoing planner (paper eq. 4).
 # Weights tuned on paper-sim (all four t_f): h_x = 0.03 keeps the tag within ~10-50 px
-# of p_i for t_f >= 6.6 s; small position Q and R_attitude = 50 keep the attitude
-# profile gentle; R_thrust = 2 lets the plan climb/dip to offset the pitch (paper §V).
+# of p_i for t_f >= 6.6 s; small position Q and R_attitude = 150 keep the attitude
+# commands smooth (no roll bang at t_f = 5.1 s) for the tracker that follows them;
+# R_thrust = 2 lets the plan climb/dip to offset the pitch (paper §V).
 # RK4 with 2 substeps: re-simulated with 8 substeps the plan drifts < 1e-5 per step.
 planner:
   N: 55
   rk4_substeps: 2
   Q: [0.1, 0.1, 0.1, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5]
-  R: [50.0, 50.0, 5.0, 2.0]
+  R: [150.0, 150.0, 5.0, 2.0]
   h_x: 0.03
   u_ref: [0.0, 0.0, 0.0, 9.81]
   pixel_target: [376.0, 240.0]   # p_i of eq. 4.d: the principal point (d_T^C on the optical axis)
