@@ -1,0 +1,48 @@
+"""``tavn-gen experiment``: the paper-sim experiment, the paper's tables and figures."""
+from __future__ import annotations
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario", nargs="?", default="paper-sim", metavar="NAME|FILE",
+                   help="built-in scenario name or scenario YAML (default: paper-sim)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="vehicle config YAML, or a built-in name (default: neo)")
+    p.add_argument("--trials", type=int, default=None,
+                   help="trials per (method, t_f) (default: the scenario's, 10 for paper-sim)")
+    p.add_argument("--tf", type=float, nargs="+", default=None, metavar="S",
+                   help="final times (default: the scenario's t_f_values)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (default: the number of cores available)")
+    p.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial i uses seed + i)")
+    p.add_argument("--lib", default=None, metavar="PATH",
+                   help="compiled library or generated folder (default: generated/<name>)")
+    p.add_argument("--out", default="results/paper-sim", metavar="DIR",
+                   help="where results.json and the figures go (default: results/paper-sim)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from ..config import load_config
+    from ..experiment import run_experiment, write_results
+    from ..report import experiment_figures, format_tables
+    from ..scenario import load_scenario
+    cfg = load_config(args.config)
+    sc = load_scenario(args.scenario)
+    res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
+                         seed=args.seed, lib=args.lib, progress=not args.quiet)
+    print(f"Experiment {sc.name}: {len(res['runs'])} runs × {res['trials']} trial(s) on "
+          f"{res['jobs']} worker(s) in {res['wall_s']:.1f} s\n")
+    print(format_tables(res))
+    path = write_results(res, args.out)
+    print(f"\nresults: {path}")
+    if not args.no_figures:
+        for f in experiment_figures(res, args.out):
+            print(f"figure: {f}")
+    bad = [(r["method"], r["t_f"]) for r in res["runs"]
+           if max(t["final_pos_err"] for t in r["per_trial"]) > 0.2
+           or sum(t["tracker_failures"] for t in r["per_trial"]) > 0]
+    if bad:
+        print(f"WARNING: goal not reached within 0.2 m or tracker failures in {bad}")
+        return 4
+    return 0

@@ -1,0 +1,67 @@
+"""``tavn-gen fly``: one closed-loop flight with the compiled tracker, metrics, logs, plots."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="vehicle config YAML, or a built-in name (default: neo)")
+    p.add_argument("--method", choices=("ovs", "pbvs"), default="ovs",
+                   help="OVS plan (paper eq. 4) or PBVS interpolation (default: ovs)")
+    p.add_argument("--tf", type=float, default=6.6, metavar="S",
+                   help="final time t_f of the manoeuvre in s (default: 6.6)")
+    p.add_argument("--scenario", default="paper-sim", metavar="NAME|FILE",
+                   help="built-in scenario name or scenario YAML (default: paper-sim)")
+    p.add_argument("--seed", type=int, default=0, help="seed of detection/sensor/gust noise")
+    p.add_argument("--lib", default=None, metavar="PATH",
+                   help="compiled library or generated folder (default: generated/<name>, "
+                        "built when missing or stale)")
+    p.add_argument("--json", default=None, metavar="FILE", help="write the flight summary as JSON")
+    p.add_argument("--log", default=None, metavar="FILE.mcap",
+                   help="write an MCAP log (Foxglove) and a CSV beside it")
+    p.add_argument("--plot", default=None, metavar="DIR", help="write flight figures (PNG) to DIR")
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def run(args) -> int:
+    from ..config import load_config
+    from ..flight import fly
+    from ..scenario import load_scenario
+    cfg = load_config(args.config)
+    sc = load_scenario(args.scenario)
+    res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log)
+    m = res.metrics
+    print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
+          f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
+          f"{res.wall_s:.2f} s wall (plan: {res.plan_info['solver']}, "
+          f"{res.plan_info['solve_time_s'] * 1e3:.0f} ms)")
+    print(f"  pixel error over [0, t_f]: avg {m['avg_px']:.1f} px, max {m['max_px']:.1f} px "
+          f"(x {m['avg_px_x']:.1f}, y {m['avg_px_y']:.1f}); in view {100 * m['in_view_frac']:.1f}% "
+          f"of ticks ({m['n_behind']} behind the camera, excluded from the pixel stats)")
+    print(f"  RMS commands: thrust {m['rms_thrust']:.2f} m/s², roll {m['rms_roll_deg']:.2f}°, "
+          f"pitch {m['rms_pitch_deg']:.2f}°, yaw rate {m['rms_yawrate']:.3f} rad/s")
+    print(f"  final error: position {m['final_pos_err']:.3f} m, yaw {math.degrees(m['final_yaw_err']):.2f}°"
+          f" (vs the true goal {m['final_pos_err_true']:.3f} m)")
+    print(f"  tracker: {m['tracker_failures']} failure ticks; step {m['step_us_median']:.0f} µs median, "
+          f"{m['step_us_p99']:.0f} µs p99; statuses {res.status_counts}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        from ..experiment import json_safe
+        Path(args.json).write_text(json.dumps(json_safe(res.summary()), indent=2) + "\n")
+        print(f"  summary: {args.json}")
+    if args.log:
+        print(f"  logs: {args.log} (MCAP), {Path(args.log).with_suffix('.csv')} (CSV)")
+    if args.plot:
+        from ..report import plot_flight
+        for f in plot_flight(cfg, res, args.plot):
+            print(f"  figure: {f}")
+    ok = m["final_pos_err"] <= 0.2 and m["tracker_failures"] == 0
+    if not ok:
+        print("  WARNING: the goal was not reached within 0.2 m or the tracker reported failures")
+    return 0 if ok else 4
