@@ -13,7 +13,8 @@ compiled library once (tracker + observer) and reuses it for all its flights.
                "avg_px", "max_px", "avg_px_x", "avg_px_y", "rms_thrust", "rms_roll_deg",
                "rms_pitch_deg", "rms_yawrate", "in_view_frac", "final_pos_err",
                "final_yaw_err", "tracker_failures", "step_us_median", "step_us_p99",
-               ...extras (n_behind, final_pos_err_true, plan_time_s, flight_wall_s),
+               ...extras (n_behind, final_pos_err_true, qp_iter_max, plan_time_s,
+               flight_wall_s),
                "per_trial": [{"seed", <the same fields>}, ...]}, ...],
      "paper": {t_f: {...}}}                     # the paper's figures (DESIGN §6)
 
@@ -193,7 +194,7 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
 
 def aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, lib, wall) -> dict:
     """Means over trials per (method, t_f), with the per-trial values and the paper's figures."""
-    fields = RESULT_FIELDS + EXTRA_FIELDS + ("plan_time_s", "flight_wall_s")
+    fields = RESULT_FIELDS + EXTRA_FIELDS + ("qp_iter_max", "plan_time_s", "flight_wall_s")
     runs, series = [], {}
     for tf in t_fs:
         for m in methods:

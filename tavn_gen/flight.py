@@ -12,6 +12,9 @@ One flight of a scenario with one method (``ovs`` or ``pbvs``) and final time t_
    t + k·dt_pred, k = 0..N (yaw shifted by 2π·n next to the current yaw) → one RTI
    ``step`` → observer predict with the command → plant held at the command for one
    tick (1 kHz inside) with the scenario's wind and external force (Gauss-Markov gusts);
+   at start-up (t = 0, hovering) the RTI is first iterated ``init_iterations`` times at
+   the initial state, as RTI controllers are initialised, so that the first commands
+   come from a converged solution rather than a single iteration from the guess;
 4. flight time t_f + ``scenario.extra_time``; metrics (:mod:`tavn_gen.metrics`) over
    [0, t_f], final errors at the last tick.
 
@@ -60,6 +63,7 @@ class FlightResult:
     u: np.ndarray                 # (M, 4)
     f_ext: np.ndarray             # (M, 3) observer estimate
     status: np.ndarray            # (M,) tracker status
+    qp_iterations: np.ndarray     # (M,) active-set iterations of the tracker's QP
     step_us: np.ndarray           # (M,) tracker call time
     plan: object                  # the Trajectory flown
     plan_info: dict
@@ -166,7 +170,7 @@ def _as_log(log):
 
 
 def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None, log=None,
-        tracker=None, observer=None) -> FlightResult:
+        tracker=None, observer=None, init_iterations: int = 10) -> FlightResult:
     """Fly one closed-loop flight (see the module docstring); ``log``: a FlightLog or an
     MCAP path (a CSV is written beside it).  ``tracker`` / ``observer`` may be passed to
     reuse loaded objects (the experiment workers do); ``lib`` is the compiled library."""
@@ -210,9 +214,11 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     F = np.empty((n_ticks, 3))
     ST = np.empty(n_ticks, dtype=int)
     US = np.empty(n_ticks)
+    QI = np.empty(n_ticks, dtype=int)
     k_pred = dt_pred * np.arange(N + 1)
     two_pi = 2.0 * math.pi
     yaw_c = float(x0[5])
+    startup: list = []
     log, own_log = _as_log(log)
     cam_pi = np.asarray(cfg.planner.pixel_target, float)
     try:
@@ -235,14 +241,18 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
             shift = two_pi * round((yaw_c - xr[0, 5]) / two_pi)
             if shift:
                 xr[:, 5] += shift
-            if k == 0:
-                for j in range(N + 1):
-                    tracker.set_guess(j, xr[j], ur[j] if j < N else None)
             for j in range(N + 1):
                 tracker.set_reference(j, xr[j], ur[j] if j < N else None)
+            if k == 0:
+                # start-up: warm start on the reference, then iterate the RTI to convergence
+                # at the (hovering) initial state before the first command is applied
+                for j in range(N + 1):
+                    tracker.set_guess(j, xr[j], ur[j] if j < N else None)
+                startup = [tracker.step_status(y)[0] for _ in range(init_iterations)]
             c0 = time.perf_counter_ns()
             st, u = tracker.step_status(y)
             c1 = time.perf_counter_ns()
+            QI[k] = tracker.qp_info()[0]
             observer.predict(u)
             T[k], XT[k], XE[k], XR[k], U[k], F[k], ST[k], US[k] = (
                 t, xt, y, xr[0], u, f_est, st, (c1 - c0) * 1e-3)
@@ -250,7 +260,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                 pix, front, inimg = target_pixels(cfg, xt[None, :], target_true)
                 log.write_tick(t, xt, y, xr[0], u, f_est, pix[0], cam_pi, bool(front[0]),
                                bool(inimg[0]), int(st), status_string(int(st)),
-                               US[k])
+                               US[k], int(QI[k]))
             if k + 1 < n_ticks:
                 plant.step(u, dt, wind.next(), force.next())
     except Exception as e:
@@ -263,13 +273,17 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     finally:
         if own_log:
             log.close()
+    plan_info = dict(plan_info, startup_iterations=len(startup),
+                     startup_statuses=sorted({int(c) for c in startup}),
+                     startup_final_status=int(startup[-1]) if startup else None)
     metrics = compute_metrics(cfg, T, XT, U, target_true, t_f, x_goal, statuses=ST,
                               solve_us=US, x_goal_true=x_goal_true)
+    metrics["qp_iter_max"] = int(QI.max())
     codes, counts = np.unique(ST, return_counts=True)
     status_counts = {status_string(int(c)): int(n) for c, n in zip(codes, counts)}
     return FlightResult(method=method, t_f=float(t_f), seed=int(seed), s_nom=s_nom, x0=x0,
                         x_goal=x_goal, x_goal_true=x_goal_true, target_world=target_true,
                         target_detected=target_det, t=T, x_true=XT, x_est=XE, x_ref=XR, u=U,
-                        f_ext=F, status=ST, step_us=US, plan=traj, plan_info=plan_info,
+                        f_ext=F, status=ST, qp_iterations=QI, step_us=US, plan=traj, plan_info=plan_info,
                         metrics=metrics, wall_s=time.perf_counter() - wall0,
                         status_counts=status_counts)

@@ -92,9 +92,11 @@ def format_tables(results: dict) -> str:
             r = run_of(results, m, tf)
             worst = max((t["final_pos_err"] for t in r["per_trial"]), default=float("nan"))
             fails = sum(int(t["tracker_failures"]) for t in r["per_trial"])
+            qpmax = max(int(t.get("qp_iter_max", -1)) for t in r["per_trial"])
             lines.append(f"  {m:4} t_f {tf:4.1f}: in view {100 * r['in_view_frac']:5.1f}%, "
                          f"final pos err {r['final_pos_err']:.3f} m (worst {worst:.3f}), "
-                         f"yaw {math.degrees(r['final_yaw_err']):.2f}°, failure ticks {fails}, "
+                         f"yaw {math.degrees(r['final_yaw_err']):.2f}°, failure ticks {fails} "
+                         f"(QP iterations max {qpmax}), "
                          f"step {r['step_us_median']:.0f} µs median / {r['step_us_p99']:.0f} p99")
     return "\n".join(lines)
 
