@@ -68,18 +68,19 @@ class FlightResult:
     plan: object                  # the Trajectory flown
     plan_info: dict
     metrics: dict
+    p_i: np.ndarray               # the desired pixel the metrics measure against
     wall_s: float
     status_counts: dict = field(default_factory=dict)
 
     def pixel_error(self, cfg: Config) -> np.ndarray:
         """(M, 2) true pixel error per tick (NaN when the tag is behind the camera)."""
         pix, _, _ = target_pixels(cfg, self.x_true, self.target_world)
-        return pix - np.asarray(cfg.planner.pixel_target, float)
+        return pix - self.p_i
 
     def summary(self) -> dict:
         """JSON-ready: method, t_f, s_nom, metrics, plan info, goal, status counts, wall time."""
         return {"method": self.method, "t_f": self.t_f, "seed": self.seed, "s_nom": self.s_nom,
-                "metrics": self.metrics, "plan": self.plan_info,
+                "metrics": self.metrics, "plan": self.plan_info, "p_i": self.p_i.tolist(),
                 "x_goal": self.x_goal.tolist(), "x_goal_true": self.x_goal_true.tolist(),
                 "target_world": self.target_world.tolist(),
                 "target_detected": self.target_detected.tolist(),
@@ -220,7 +221,9 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     yaw_c = float(x0[5])
     startup: list = []
     log, own_log = _as_log(log)
-    cam_pi = np.asarray(cfg.planner.pixel_target, float)
+    # p_i of the metrics: the pixel of the desired view d_T^C (the principal point for
+    # paper-sim, where it equals cfg.planner.pixel_target, the planner's p_i)
+    cam_pi = Camera.from_config(cfg).pixel_of_view(scenario.desired_view)
     try:
         if log is not None:
             log.write_setup(target_true, scenario.target.facing_yaw, traj.x)
@@ -277,7 +280,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                      startup_statuses=sorted({int(c) for c in startup}),
                      startup_final_status=int(startup[-1]) if startup else None)
     metrics = compute_metrics(cfg, T, XT, U, target_true, t_f, x_goal, statuses=ST,
-                              solve_us=US, x_goal_true=x_goal_true)
+                              solve_us=US, x_goal_true=x_goal_true, p_i=cam_pi)
     metrics["qp_iter_max"] = int(QI.max())
     codes, counts = np.unique(ST, return_counts=True)
     status_counts = {status_string(int(c)): int(n) for c, n in zip(codes, counts)}
@@ -285,5 +288,5 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                         x_goal=x_goal, x_goal_true=x_goal_true, target_world=target_true,
                         target_detected=target_det, t=T, x_true=XT, x_est=XE, x_ref=XR, u=U,
                         f_ext=F, status=ST, qp_iterations=QI, step_us=US, plan=traj, plan_info=plan_info,
-                        metrics=metrics, wall_s=time.perf_counter() - wall0,
+                        metrics=metrics, p_i=cam_pi, wall_s=time.perf_counter() - wall0,
                         status_counts=status_counts)

@@ -41,7 +41,8 @@ def run(args) -> int:
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
           f"{res.wall_s:.2f} s wall (plan: {res.plan_info['solver']}, "
           f"{res.plan_info['solve_time_s'] * 1e3:.0f} ms)")
-    print(f"  pixel error over [0, t_f]: avg {m['avg_px']:.1f} px, max {m['max_px']:.1f} px "
+    print(f"  pixel error (to p_i = {res.p_i.round(1).tolist()}) over [0, t_f]: "
+          f"avg {m['avg_px']:.1f} px, max {m['max_px']:.1f} px "
           f"(x {m['avg_px_x']:.1f}, y {m['avg_px_y']:.1f}); in view {100 * m['in_view_frac']:.1f}% "
           f"of ticks ({m['n_behind']} behind the camera, excluded from the pixel stats)")
     print(f"  RMS commands: thrust {m['rms_thrust']:.2f} m/s², roll {m['rms_roll_deg']:.2f}°, "
@@ -61,6 +62,9 @@ def run(args) -> int:
         from ..report import plot_flight
         for f in plot_flight(cfg, res, args.plot):
             print(f"  figure: {f}")
+    if abs(res.p_i - cfg.planner.pixel_target).max() > 1.0:
+        print(f"  note: the scenario's desired pixel {res.p_i.round(1).tolist()} (from d_T^C) differs "
+              f"from the planner's p_i {list(cfg.planner.pixel_target)}; metrics use the former")
     ok = m["final_pos_err"] <= 0.2 and m["tracker_failures"] == 0
     if not ok:
         print("  WARNING: the goal was not reached within 0.2 m or the tracker reported failures")
