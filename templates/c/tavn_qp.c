@@ -95,7 +95,7 @@ static double bound_of(const tavn_qp_stage *s, int i)
 }
 
 /* One backward Riccati step: stage s from its successor n (P, p, Pi). */
-static int backward_stage(tavn_qp_stage *s, const tavn_qp_stage *n, int terminal)
+static int backward_stage(tavn_qp_stage *s, const tavn_qp_stage *n, int terminal, int pn)
 {
     double PA[NX * NX], PB[NX * NU], w[NX], S[NU * NX], G[NU * NU], gu[NU], rhs[NU];
     int i, j, l, a, st;
@@ -146,11 +146,11 @@ static int backward_stage(tavn_qp_stage *s, const tavn_qp_stage *n, int terminal
     /* k: G_ff k_f = -(gu_f + G_fa c_a), k_a = c_a */
     for (a = 0; a < NU; ++a) {
         if (s->act[a]) {
-            rhs[a] = bound_of(s, a);
+            rhs[a] = pn ? s->fix[a] : bound_of(s, a);
         } else {
             double v = -gu[a];
             for (l = 0; l < NU; ++l)
-                if (s->act[l]) v -= G[a + NU * l] * bound_of(s, l);
+                if (s->act[l]) v -= G[a + NU * l] * (pn ? s->fix[l] : bound_of(s, l));
             rhs[a] = v;
         }
     }
@@ -241,10 +241,10 @@ static void lu_solve(const double *M, const int *piv, double *x)
     }
 }
 
-int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
+/* pn != 0: clamped components are fixed at st[k].fix (projected Newton), else at their bound */
+static int factor(tavn_qp *qp, tavn_qp_stage *st, int pn)
 {
     int N, i, j, l, a, k, s;
-    if (!qp || !st) return TAVN_ERR_NULL;
     N = qp->N;
     qp->factored = 0;
     for (j = 0; j < NX; ++j)
@@ -254,7 +254,7 @@ int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
         }
     for (i = 0; i < NX; ++i) st[N].p[i] = st[N].q[i];
     for (k = N - 1; k >= 0; --k) {
-        s = backward_stage(&st[k], &st[k + 1], qp->terminal);
+        s = backward_stage(&st[k], &st[k + 1], qp->terminal, pn);
         if (s) return s;
     }
     qp->factorizations++;
@@ -284,6 +284,12 @@ int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
     }
     qp->factored = 1;
     return TAVN_OK;
+}
+
+int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
+{
+    if (!qp || !st) return TAVN_ERR_NULL;
+    return factor(qp, st, 0);
 }
 
 /* dx, du from dx0 with du = K dx + k + Kn nu (nu used when use_nu). */
@@ -363,31 +369,21 @@ static unsigned long long act_hash(const tavn_qp *qp, const tavn_qp_stage *st)
     return h;
 }
 
-/* Primal-dual active-set update; single != 0 changes only the worst component. */
-static int update_active(tavn_qp *qp, tavn_qp_stage *st, int single)
+/* Primal-dual active-set update: clamp violated bounds, free wrong-signed multipliers. */
+static int update_active(tavn_qp *qp, tavn_qp_stage *st)
 {
-    int k, a, changes = 0, bk = -1, ba = 0, bnew = 0;
-    double worst = 0.0;
+    int k, a, changes = 0;
     for (k = 0; k < qp->N; ++k) {
         tavn_qp_stage *c = &st[k];
         for (a = 0; a < NU; ++a) {
             double z = c->du[a] - c->g[a] / c->R[a + NU * a];
-            int nw = 0;
-            double viol = 0.0;
-            if (z < c->lb[a] - BOUND_TOL) { nw = -1; viol = c->lb[a] - z; }
-            else if (z > c->ub[a] + BOUND_TOL) { nw = 1; viol = z - c->ub[a]; }
-            else if (c->act[a]) viol = fabs(z - bound_of(c, a));
+            int nw = z < c->lb[a] - BOUND_TOL ? -1 : (z > c->ub[a] + BOUND_TOL ? 1 : 0);
             if (nw != c->act[a]) {
+                c->act[a] = nw;
                 ++changes;
-                if (single) {
-                    if (viol > worst) { worst = viol; bk = k; ba = a; bnew = nw; }
-                } else {
-                    c->act[a] = nw;
-                }
             }
         }
     }
-    if (single && bk >= 0) { st[bk].act[ba] = bnew; changes = 1; }
     return changes;
 }
 
@@ -476,8 +472,20 @@ static int projected_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             tavn_qp_stage *c = &st[k];
             for (a = 0; a < NU; ++a) {
                 double step = c->du[a] - clampd(c->du[a] - c->g[a] / c->R[a + NU * a], c->lb[a], c->ub[a]);
-                double at_lb = c->du[a] <= c->lb[a] + BOUND_TOL, at_ub = c->du[a] >= c->ub[a] - BOUND_TOL;
                 if (fabs(step) > res) res = fabs(step);
+            }
+        }
+        /* epsilon-binding set (Bertsekas): within eps = min(res, 0.1 width) of a bound
+         * with the gradient pointing outward */
+        for (k = 0; k < N; ++k) {
+            tavn_qp_stage *c = &st[k];
+            for (a = 0; a < NU; ++a) {
+                double eps = 0.1 * (c->ub[a] - c->lb[a]);
+                int at_lb, at_ub;
+                if (res < eps) eps = res;
+                if (eps < BOUND_TOL) eps = BOUND_TOL;
+                at_lb = c->du[a] <= c->lb[a] + eps;
+                at_ub = c->du[a] >= c->ub[a] - eps;
                 c->act[a] = (at_lb && c->g[a] > 0.0) ? -1 : ((at_ub && c->g[a] < 0.0) ? 1 : 0);
             }
         }
@@ -494,12 +502,19 @@ static int projected_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
         J0 = tavn_qp_objective(qp, st);
         for (k = 0; k < N; ++k)
             for (a = 0; a < NU; ++a) st[k].du_old[a] = st[k].du[a];
-        s = tavn_qp_factor(qp, st);
+        /* Newton on the free components with the binding ones held where they are,
+         * scaled gradient on the binding ones (projected onto the bounds below) */
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a) st[k].fix[a] = st[k].du[a];
+        s = factor(qp, st, 1);
+        qp->factored = 0;
         if (s) return s;
         forward(qp, st, dx0, 0);
         slope = 0.0;
         for (k = 0; k < N; ++k)
-            for (a = 0; a < NU; ++a) st[k].d[a] = st[k].du[a] - st[k].du_old[a];
+            for (a = 0; a < NU; ++a)
+                st[k].d[a] = st[k].act[a] ? -st[k].g[a] / st[k].R[a + NU * a]
+                                          : st[k].du[a] - st[k].du_old[a];
         for (ls = 0; ls < 40; ++ls) {
             double alpha = ldexp(1.0, -ls), J;
             slope = 0.0;
@@ -534,24 +549,23 @@ static int check_solution(const tavn_qp *qp, const tavn_qp_stage *st)
     return TAVN_OK;
 }
 
-int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+#define CYCLE 100   /* internal: the active set repeated (terminal mode) */
+
+/* Active-set iterations from the current factorisation. */
+static int active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
-    int s, single = 0, i;
-    if (!qp || !st || !dx0) return TAVN_ERR_NULL;
-    if (!finite_vec(dx0, NX)) return TAVN_ERR_NONFINITE_INPUT;
-    qp->iter = 0;
-    qp->fallback = 0;
-    qp->nhist = 0;
+    int s, i;
     if (!qp->factored) {
         s = tavn_qp_factor(qp, st);
         if (s) return s;
     }
+    qp->nhist = 0;
     qp->hist[qp->nhist++] = act_hash(qp, st);
     while (1) {
         unsigned long long h;
         int seen = 0;
         solve_fixed(qp, st, dx0);
-        if (update_active(qp, st, single) == 0) break;
+        if (update_active(qp, st) == 0) break;
         qp->factored = 0;
         if (qp->iter >= qp->max_iter) {
             project(qp, st);
@@ -566,24 +580,111 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             if (qp->hist[i] == h) seen = 1;
         qp->hist[qp->nhist % TAVN_QP_HIST] = h;
         qp->nhist++;
-        if (seen && !single) {
-            if (!qp->terminal) {
-                qp->fallback = 1;
-                s = projected_newton(qp, st, dx0);
-                qp->factored = 0;
-                if (s == TAVN_OK || s == TAVN_QP_MAX_ITER) {
-                    int c = check_solution(qp, st);
-                    if (c) return c;
-                }
-                return s;
+        if (seen) {
+            if (qp->terminal) return CYCLE;
+            qp->fallback = 1;
+            s = projected_newton(qp, st, dx0);
+            qp->factored = 0;
+            if (s == TAVN_OK || s == TAVN_QP_MAX_ITER) {
+                int c = check_solution(qp, st);
+                if (c) return c;
             }
-            qp->fallback = 2;
-            single = 1;
+            return s;
         }
         s = tavn_qp_factor(qp, st);
         if (s) return s;
     }
     return check_solution(qp, st);
+}
+
+/* Terminal mode, robust path: maximise the concave dual d(nu) of the box QP whose
+ * terminal cost carries nu (each inner solve has no terminal constraint), by Newton
+ * steps Y_N dnu = c - dx_N (Y_N of the inner solution's active set, regularised when
+ * singular) with an Armijo search on d. */
+/* Inner problem of dual_newton: the box QP with terminal cost q_N + nu; *dual = d(nu). */
+static int inner(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, const double *qN,
+                 const double *nu, double *dual)
+{
+    int i, s;
+    for (i = 0; i < NX; ++i) st[qp->N].q[i] = qN[i] + nu[i];
+    qp->terminal = 0;
+    qp->factored = 0;
+    qp->iter = 0;
+    s = active_set(qp, st, dx0);
+    qp->terminal = 1;
+    *dual = tavn_qp_objective(qp, st);
+    for (i = 0; i < NX; ++i) *dual -= nu[i] * qp->c[i];
+    return s;
+}
+
+static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int N = qp->N, i, outer, s, ls;
+    double qN[NX], nu[NX], r[NX], dnu[NX], trial[NX], d0, d1, scale = 1.0;
+    for (i = 0; i < NX; ++i) {
+        qN[i] = st[N].q[i];
+        nu[i] = 0.0;
+        if (fabs(qp->c[i]) > scale) scale = fabs(qp->c[i]);
+    }
+    s = inner(qp, st, dx0, qN, nu, &d0);
+    for (outer = 0; s == TAVN_OK; ++outer) {
+        double rn = 0.0, slope = 0.0, big = 0.0;
+        for (i = 0; i < NX; ++i) {
+            r[i] = qp->c[i] - st[N].dx[i];
+            if (fabs(r[i]) > rn) rn = fabs(r[i]);
+        }
+        if (rn <= 1e-11 * scale) break;
+        if (outer >= 4 * qp->max_iter) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
+        /* Y_N = d dx_N / d nu of the current active set, regularised if singular */
+        for (i = 0; i < NX; ++i) st[N].q[i] = qN[i];
+        s = tavn_qp_factor(qp, st);
+        if (s == TAVN_QP_TERMINAL_SINGULAR) {
+            for (i = 0; i < NX * NX; ++i) {
+                qp->M[i] = st[N].Y[i];
+                if (fabs(qp->M[i]) > big) big = fabs(qp->M[i]);
+            }
+            for (i = 0; i < NX; ++i) qp->M[i + NX * i] -= 1e-9 * (big > 0.0 ? big : 1.0);
+            s = lu_factor(qp->M, qp->piv);
+        }
+        if (s) break;
+        for (i = 0; i < NX; ++i) dnu[i] = r[i];
+        lu_solve(qp->M, qp->piv, dnu);
+        for (i = 0; i < NX; ++i) slope -= r[i] * dnu[i];   /* grad d = dx_N - c = -r */
+        if (!(slope > 0.0)) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
+        for (ls = 0; ls < 30; ++ls) {
+            double alpha = ldexp(1.0, -ls);
+            for (i = 0; i < NX; ++i) trial[i] = nu[i] + alpha * dnu[i];
+            s = inner(qp, st, dx0, qN, trial, &d1);
+            if (s) break;
+            if (d1 >= d0 + 1e-4 * alpha * slope || fabs(d1 - d0) <= 1e-14 * (1.0 + fabs(d0))) break;
+        }
+        if (s) break;
+        if (ls == 30) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
+        for (i = 0; i < NX; ++i) nu[i] = trial[i];
+        d0 = d1;
+    }
+    /* lam_N of the last inner solve already includes nu: the original problem's multiplier */
+    for (i = 0; i < NX; ++i) {
+        st[N].q[i] = qN[i];
+        qp->nu[i] = nu[i];
+    }
+    qp->factored = 0;
+    qp->fallback = 2;
+    if (s == TAVN_QP_MAX_ITER) s = TAVN_QP_TERMINAL_SINGULAR;
+    return s ? s : check_solution(qp, st);
+}
+
+int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int s;
+    if (!qp || !st || !dx0) return TAVN_ERR_NULL;
+    if (!finite_vec(dx0, NX)) return TAVN_ERR_NONFINITE_INPUT;
+    qp->iter = 0;
+    qp->fallback = 0;
+    s = active_set(qp, st, dx0);
+    if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER))
+        s = dual_newton(qp, st, dx0);
+    return s;
 }
 
 int tavn_qp_solve(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)

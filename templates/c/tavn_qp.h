@@ -9,7 +9,8 @@
  * independent of dx_0) and a forward pass (tavn_qp_solve_factored).  The active set
  * is then updated from the bound multipliers g = R du + r + Bᵀλ_{k+1} until it no
  * longer changes.  A repeated active set (cycling) switches to projected Newton with
- * an Armijo line search (no terminal constraint) or to one change per iteration.
+ * an Armijo line search; with the terminal constraint, a failed or cycling solve
+ * switches to Newton ascent on the dual of nu (inner box QPs without it).
  * The terminal constraint uses the affine dependence on its multiplier nu (9 extra
  * right-hand sides through both passes, then a pivoted LU of a 9x9 system).
  *
@@ -54,6 +55,7 @@ typedef struct tavn_qp_stage {
     /* scratch (projected Newton) */
     double du_old[TAVN_NU];
     double d[TAVN_NU];
+    double fix[TAVN_NU];
 } tavn_qp_stage;
 
 typedef struct tavn_qp {
@@ -65,7 +67,7 @@ typedef struct tavn_qp {
     /* statistics of the last solve */
     int iter;
     int factorizations;
-    int fallback;          /* 0 none, 1 projected Newton, 2 single changes */
+    int fallback;          /* 0 none, 1 projected Newton, 2 dual Newton on nu (terminal) */
     double nu[TAVN_NX];
     double M[TAVN_NX * TAVN_NX]; /* LU of Y_N (terminal mode) */
     int piv[TAVN_NX];

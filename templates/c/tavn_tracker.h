@@ -45,7 +45,7 @@ int tavn_tracker_shift(tavn_tracker *t);
 int tavn_tracker_get_solution(const tavn_tracker *t, int k, double *x, double *u);
 /* Overwrite the warm start at stage k (x at k = 0..N, u at k = 0..N-1; either may be NULL). */
 int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double *u);
-/* Active-set iterations and fallback mode (0 none, 1 projected Newton, 2 single changes) of the last QP. */
+/* Active-set iterations and fallback mode (0 none, 1 projected Newton, 2 dual Newton) of the last QP. */
 int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback);
 int tavn_tracker_sizeof(void);
 

@@ -1,0 +1,697 @@
+#include "tavn_qp.h"
+
+#include <math.h>
+
+#define NX TAVN_NX
+#define NU TAVN_NU
+#define BOUND_TOL 1e-10   /* violation / multiplier tolerance of the active-set test */
+#define KKT_TOL 1e-9      /* projected Newton: size of the projected gradient step */
+
+int tavn_qp_sizeof_stage(void) { return (int)sizeof(tavn_qp_stage); }
+int tavn_qp_sizeof(void) { return (int)sizeof(tavn_qp); }
+
+static int finite_vec(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!(v[i] - v[i] == 0.0)) return 0;
+    return 1;
+}
+
+int tavn_qp_setup(tavn_qp *qp, int N, int max_iter)
+{
+    int i;
+    if (!qp) return TAVN_ERR_NULL;
+    if (N < 1 || max_iter < 1) return TAVN_ERR_ARGUMENT;
+    qp->N = N;
+    qp->max_iter = max_iter;
+    qp->terminal = 0;
+    qp->factored = 0;
+    qp->iter = 0;
+    qp->factorizations = 0;
+    qp->fallback = 0;
+    qp->nhist = 0;
+    for (i = 0; i < NX; ++i) { qp->c[i] = 0.0; qp->nu[i] = 0.0; qp->piv[i] = i; }
+    for (i = 0; i < NX * NX; ++i) qp->M[i] = 0.0;
+    for (i = 0; i < TAVN_QP_HIST; ++i) qp->hist[i] = 0;
+    return TAVN_OK;
+}
+
+int tavn_qp_set_terminal(tavn_qp *qp, const double *c)
+{
+    int i;
+    if (!qp) return TAVN_ERR_NULL;
+    if (c && !finite_vec(c, NX)) return TAVN_ERR_NONFINITE_INPUT;
+    qp->terminal = c != 0;
+    for (i = 0; i < NX; ++i) qp->c[i] = c ? c[i] : 0.0;
+    qp->factored = 0;
+    return TAVN_OK;
+}
+
+/* Cholesky of G with the active rows/columns replaced by the identity. */
+static int chol_reduced(const double *G, const int *act, double *L)
+{
+    int i, j, l;
+    for (j = 0; j < NU; ++j) {
+        for (i = 0; i < NU; ++i) {
+            double v = (act[i] || act[j]) ? (i == j ? 1.0 : 0.0) : G[i + NU * j];
+            L[i + NU * j] = v;
+        }
+    }
+    for (j = 0; j < NU; ++j) {
+        double d = L[j + NU * j];
+        for (l = 0; l < j; ++l) d -= L[j + NU * l] * L[j + NU * l];
+        if (!(d > 1e-14 * (1.0 + fabs(L[j + NU * j])))) return TAVN_QP_SINGULAR;
+        d = sqrt(d);
+        L[j + NU * j] = d;
+        for (i = j + 1; i < NU; ++i) {
+            double v = L[i + NU * j];
+            for (l = 0; l < j; ++l) v -= L[i + NU * l] * L[j + NU * l];
+            L[i + NU * j] = v / d;
+        }
+        for (i = 0; i < j; ++i) L[i + NU * j] = 0.0;
+    }
+    return TAVN_OK;
+}
+
+static void chol_solve(const double *L, double *x)
+{
+    int i, l;
+    for (i = 0; i < NU; ++i) {
+        double v = x[i];
+        for (l = 0; l < i; ++l) v -= L[i + NU * l] * x[l];
+        x[i] = v / L[i + NU * i];
+    }
+    for (i = NU - 1; i >= 0; --i) {
+        double v = x[i];
+        for (l = i + 1; l < NU; ++l) v -= L[l + NU * i] * x[l];
+        x[i] = v / L[i + NU * i];
+    }
+}
+
+static double bound_of(const tavn_qp_stage *s, int i)
+{
+    return s->act[i] < 0 ? s->lb[i] : s->ub[i];
+}
+
+/* One backward Riccati step: stage s from its successor n (P, p, Pi). */
+static int backward_stage(tavn_qp_stage *s, const tavn_qp_stage *n, int terminal, int pn)
+{
+    double PA[NX * NX], PB[NX * NU], w[NX], S[NU * NX], G[NU * NU], gu[NU], rhs[NU];
+    int i, j, l, a, st;
+    const double *P = n->P, *A = s->A, *B = s->B;
+
+    for (j = 0; j < NX; ++j)
+        for (i = 0; i < NX; ++i) {
+            double v = 0.0;
+            for (l = 0; l < NX; ++l) v += P[i + NX * l] * A[l + NX * j];
+            PA[i + NX * j] = v;
+        }
+    for (j = 0; j < NU; ++j)
+        for (i = 0; i < NX; ++i) {
+            double v = 0.0;
+            for (l = 0; l < NX; ++l) v += P[i + NX * l] * B[l + NX * j];
+            PB[i + NX * j] = v;
+        }
+    for (i = 0; i < NX; ++i) {
+        double v = n->p[i];
+        for (l = 0; l < NX; ++l) v += P[i + NX * l] * s->b[l];
+        w[i] = v;
+    }
+    for (j = 0; j < NX; ++j)
+        for (a = 0; a < NU; ++a) {
+            double v = 0.0;
+            for (l = 0; l < NX; ++l) v += B[l + NX * a] * PA[l + NX * j];
+            S[a + NU * j] = v;
+        }
+    for (j = 0; j < NU; ++j)
+        for (a = 0; a < NU; ++a) {
+            double v = s->R[a + NU * j];
+            for (l = 0; l < NX; ++l) v += B[l + NX * a] * PB[l + NX * j];
+            G[a + NU * j] = v;
+        }
+    for (a = 0; a < NU; ++a) {
+        double v = s->r[a];
+        for (l = 0; l < NX; ++l) v += B[l + NX * a] * w[l];
+        gu[a] = v;
+    }
+    st = chol_reduced(G, s->act, s->L);
+    if (st) return st;
+    /* K: G~ K = -S on the free rows, 0 on the clamped ones */
+    for (j = 0; j < NX; ++j) {
+        for (a = 0; a < NU; ++a) rhs[a] = s->act[a] ? 0.0 : -S[a + NU * j];
+        chol_solve(s->L, rhs);
+        for (a = 0; a < NU; ++a) s->K[a + NU * j] = rhs[a];
+    }
+    /* k: G_ff k_f = -(gu_f + G_fa c_a), k_a = c_a */
+    for (a = 0; a < NU; ++a) {
+        if (s->act[a]) {
+            rhs[a] = pn ? s->fix[a] : bound_of(s, a);
+        } else {
+            double v = -gu[a];
+            for (l = 0; l < NU; ++l)
+                if (s->act[l]) v -= G[a + NU * l] * (pn ? s->fix[l] : bound_of(s, l));
+            rhs[a] = v;
+        }
+    }
+    chol_solve(s->L, rhs);
+    for (a = 0; a < NU; ++a) s->k[a] = rhs[a];
+    /* P = Q + AᵀPA + SᵀK (symmetric), p = q + Aᵀw + Sᵀk */
+    for (j = 0; j < NX; ++j) {
+        for (i = 0; i <= j; ++i) {
+            double v = 0.0, u = 0.0;
+            for (l = 0; l < NX; ++l) v += A[l + NX * i] * PA[l + NX * j];
+            for (a = 0; a < NU; ++a) u += S[a + NU * i] * s->K[a + NU * j];
+            v += u + 0.5 * (s->Q[i + NX * j] + s->Q[j + NX * i]);
+            s->P[i + NX * j] = v;
+            s->P[j + NX * i] = v;
+        }
+    }
+    for (i = 0; i < NX; ++i) {
+        double v = s->q[i];
+        for (l = 0; l < NX; ++l) v += A[l + NX * i] * w[l];
+        for (a = 0; a < NU; ++a) v += S[a + NU * i] * s->k[a];
+        s->p[i] = v;
+    }
+    if (terminal) {
+        const double *Pn = n->Pi;
+        for (j = 0; j < NX; ++j) {
+            for (a = 0; a < NU; ++a) {
+                double v = 0.0;
+                if (!s->act[a])
+                    for (l = 0; l < NX; ++l) v -= B[l + NX * a] * Pn[l + NX * j];
+                rhs[a] = v;
+            }
+            chol_solve(s->L, rhs);
+            for (a = 0; a < NU; ++a) s->Kn[a + NU * j] = rhs[a];
+            for (i = 0; i < NX; ++i) {
+                double v = 0.0;
+                for (l = 0; l < NX; ++l) v += A[l + NX * i] * Pn[l + NX * j];
+                for (a = 0; a < NU; ++a) v += S[a + NU * i] * rhs[a];
+                s->Pi[i + NX * j] = v;
+            }
+        }
+    }
+    return TAVN_OK;
+}
+
+/* LU with partial pivoting of the NX x NX matrix M (in place). */
+static int lu_factor(double *M, int *piv)
+{
+    int i, j, l;
+    double scale = 0.0;
+    for (i = 0; i < NX * NX; ++i)
+        if (fabs(M[i]) > scale) scale = fabs(M[i]);
+    if (!(scale > 0.0)) return TAVN_QP_TERMINAL_SINGULAR;
+    for (j = 0; j < NX; ++j) {
+        int pr = j;
+        double best = fabs(M[j + NX * j]);
+        for (i = j + 1; i < NX; ++i)
+            if (fabs(M[i + NX * j]) > best) { best = fabs(M[i + NX * j]); pr = i; }
+        piv[j] = pr;
+        if (!(best > 1e-12 * scale)) return TAVN_QP_TERMINAL_SINGULAR;
+        if (pr != j)
+            for (l = 0; l < NX; ++l) {
+                double t = M[j + NX * l];
+                M[j + NX * l] = M[pr + NX * l];
+                M[pr + NX * l] = t;
+            }
+        for (i = j + 1; i < NX; ++i) {
+            double f = M[i + NX * j] / M[j + NX * j];
+            M[i + NX * j] = f;
+            for (l = j + 1; l < NX; ++l) M[i + NX * l] -= f * M[j + NX * l];
+        }
+    }
+    return TAVN_OK;
+}
+
+static void lu_solve(const double *M, const int *piv, double *x)
+{
+    int i, l;
+    for (i = 0; i < NX; ++i) {
+        double t = x[piv[i]];
+        x[piv[i]] = x[i];
+        x[i] = t;
+    }
+    for (i = 0; i < NX; ++i)
+        for (l = 0; l < i; ++l) x[i] -= M[i + NX * l] * x[l];
+    for (i = NX - 1; i >= 0; --i) {
+        for (l = i + 1; l < NX; ++l) x[i] -= M[i + NX * l] * x[l];
+        x[i] /= M[i + NX * i];
+    }
+}
+
+/* pn != 0: clamped components are fixed at st[k].fix (projected Newton), else at their bound */
+static int factor(tavn_qp *qp, tavn_qp_stage *st, int pn)
+{
+    int N, i, j, l, a, k, s;
+    N = qp->N;
+    qp->factored = 0;
+    for (j = 0; j < NX; ++j)
+        for (i = 0; i < NX; ++i) {
+            st[N].P[i + NX * j] = 0.5 * (st[N].Q[i + NX * j] + st[N].Q[j + NX * i]);
+            st[N].Pi[i + NX * j] = i == j ? 1.0 : 0.0;
+        }
+    for (i = 0; i < NX; ++i) st[N].p[i] = st[N].q[i];
+    for (k = N - 1; k >= 0; --k) {
+        s = backward_stage(&st[k], &st[k + 1], qp->terminal, pn);
+        if (s) return s;
+    }
+    qp->factorizations++;
+    if (qp->terminal) {
+        /* Y_0 = 0, Y_{k+1} = A Y_k + B (K Y_k + Kn) */
+        for (i = 0; i < NX * NX; ++i) st[0].Y[i] = 0.0;
+        for (k = 0; k < N; ++k) {
+            const tavn_qp_stage *c = &st[k];
+            for (j = 0; j < NX; ++j) {
+                double W[NU];
+                for (a = 0; a < NU; ++a) {
+                    double v = c->Kn[a + NU * j];
+                    for (l = 0; l < NX; ++l) v += c->K[a + NU * l] * c->Y[l + NX * j];
+                    W[a] = v;
+                }
+                for (i = 0; i < NX; ++i) {
+                    double v = 0.0;
+                    for (l = 0; l < NX; ++l) v += c->A[i + NX * l] * c->Y[l + NX * j];
+                    for (a = 0; a < NU; ++a) v += c->B[i + NX * a] * W[a];
+                    st[k + 1].Y[i + NX * j] = v;
+                }
+            }
+        }
+        for (i = 0; i < NX * NX; ++i) qp->M[i] = st[N].Y[i];
+        s = lu_factor(qp->M, qp->piv);
+        if (s) return s;
+    }
+    qp->factored = 1;
+    return TAVN_OK;
+}
+
+int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
+{
+    if (!qp || !st) return TAVN_ERR_NULL;
+    return factor(qp, st, 0);
+}
+
+/* dx, du from dx0 with du = K dx + k + Kn nu (nu used when use_nu). */
+static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_nu)
+{
+    int N = qp->N, i, l, a, k;
+    for (i = 0; i < NX; ++i) st[0].dx[i] = dx0[i];
+    for (k = 0; k < N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        for (a = 0; a < NU; ++a) {
+            double v = c->k[a];
+            for (l = 0; l < NX; ++l) v += c->K[a + NU * l] * c->dx[l];
+            if (use_nu)
+                for (l = 0; l < NX; ++l) v += c->Kn[a + NU * l] * qp->nu[l];
+            c->du[a] = v;
+        }
+        for (i = 0; i < NX; ++i) {
+            double v = c->b[i];
+            for (l = 0; l < NX; ++l) v += c->A[i + NX * l] * c->dx[l];
+            for (a = 0; a < NU; ++a) v += c->B[i + NX * a] * c->du[a];
+            st[k + 1].dx[i] = v;
+        }
+    }
+}
+
+/* lam_k = P_k dx_k + p_k (+ Pi_k nu) and g_k = R du + r + Bᵀlam_{k+1}. */
+static void duals(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int N = qp->N, i, l, a, k;
+    for (k = 0; k <= N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        for (i = 0; i < NX; ++i) {
+            double v = c->p[i];
+            for (l = 0; l < NX; ++l) v += c->P[i + NX * l] * c->dx[l];
+            if (qp->terminal)
+                for (l = 0; l < NX; ++l) v += c->Pi[i + NX * l] * qp->nu[l];
+            c->lam[i] = v;
+        }
+    }
+    for (k = 0; k < N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        for (a = 0; a < NU; ++a) {
+            double v = c->r[a];
+            for (l = 0; l < NU; ++l) v += c->R[a + NU * l] * c->du[l];
+            for (l = 0; l < NX; ++l) v += c->B[l + NX * a] * st[k + 1].lam[l];
+            c->g[a] = v;
+        }
+    }
+}
+
+static int solve_fixed(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int i;
+    if (qp->terminal) {
+        double rhs[NX];
+        forward(qp, st, dx0, 0);
+        for (i = 0; i < NX; ++i) rhs[i] = qp->c[i] - st[qp->N].dx[i];
+        lu_solve(qp->M, qp->piv, rhs);
+        for (i = 0; i < NX; ++i) qp->nu[i] = rhs[i];
+        forward(qp, st, dx0, 1);
+    } else {
+        forward(qp, st, dx0, 0);
+    }
+    duals(qp, st);
+    return TAVN_OK;
+}
+
+static unsigned long long act_hash(const tavn_qp *qp, const tavn_qp_stage *st)
+{
+    unsigned long long h = 1469598103934665603ULL;
+    int k, a;
+    for (k = 0; k < qp->N; ++k)
+        for (a = 0; a < NU; ++a) {
+            h ^= (unsigned long long)(st[k].act[a] + 1);
+            h *= 1099511628211ULL;
+        }
+    return h;
+}
+
+/* Primal-dual active-set update: clamp violated bounds, free wrong-signed multipliers. */
+static int update_active(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int k, a, changes = 0;
+    for (k = 0; k < qp->N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        for (a = 0; a < NU; ++a) {
+            double z = c->du[a] - c->g[a] / c->R[a + NU * a];
+            int nw = z < c->lb[a] - BOUND_TOL ? -1 : (z > c->ub[a] + BOUND_TOL ? 1 : 0);
+            if (nw != c->act[a]) {
+                c->act[a] = nw;
+                ++changes;
+            }
+        }
+    }
+    return changes;
+}
+
+static double clampd(double v, double lo, double hi)
+{
+    return v < lo ? lo : (v > hi ? hi : v);
+}
+
+/* dx from dx0 and the current du (linear dynamics). */
+static void simulate(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int N = qp->N, i, l, a, k;
+    for (i = 0; i < NX; ++i) st[0].dx[i] = dx0[i];
+    for (k = 0; k < N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        for (i = 0; i < NX; ++i) {
+            double v = c->b[i];
+            for (l = 0; l < NX; ++l) v += c->A[i + NX * l] * c->dx[l];
+            for (a = 0; a < NU; ++a) v += c->B[i + NX * a] * c->du[a];
+            st[k + 1].dx[i] = v;
+        }
+    }
+}
+
+static void project(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int k, a;
+    for (k = 0; k < qp->N; ++k)
+        for (a = 0; a < NU; ++a) st[k].du[a] = clampd(st[k].du[a], st[k].lb[a], st[k].ub[a]);
+}
+
+double tavn_qp_objective(const tavn_qp *qp, const tavn_qp_stage *st)
+{
+    int N = qp->N, i, l, k;
+    double J = 0.0;
+    for (k = 0; k <= N; ++k) {
+        const tavn_qp_stage *c = &st[k];
+        for (i = 0; i < NX; ++i) {
+            double v = 0.0;
+            for (l = 0; l < NX; ++l) v += c->Q[i + NX * l] * c->dx[l];
+            J += c->dx[i] * (0.5 * v + c->q[i]);
+        }
+        if (k < N)
+            for (i = 0; i < NU; ++i) {
+                double v = 0.0;
+                for (l = 0; l < NU; ++l) v += c->R[i + NU * l] * c->du[l];
+                J += c->du[i] * (0.5 * v + c->r[i]);
+            }
+    }
+    return J;
+}
+
+/* Adjoint gradient g_k = dJ/du_k of the reduced (dx eliminated) problem, lam = costate. */
+static void gradient(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int N = qp->N, i, l, a, k;
+    for (k = N; k >= 0; --k) {
+        tavn_qp_stage *c = &st[k];
+        for (i = 0; i < NX; ++i) {
+            double v = c->q[i];
+            for (l = 0; l < NX; ++l) v += c->Q[i + NX * l] * c->dx[l];
+            if (k < N)
+                for (l = 0; l < NX; ++l) v += c->A[l + NX * i] * st[k + 1].lam[l];
+            c->lam[i] = v;
+        }
+        if (k < N)
+            for (a = 0; a < NU; ++a) {
+                double v = c->r[a];
+                for (l = 0; l < NU; ++l) v += c->R[a + NU * l] * c->du[l];
+                for (l = 0; l < NX; ++l) v += c->B[l + NX * a] * st[k + 1].lam[l];
+                c->g[a] = v;
+            }
+    }
+}
+
+/* Projected Newton with an Armijo search on the QP objective (no terminal constraint). */
+static int projected_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int N = qp->N, k, a, ls, s;
+    project(qp, st);
+    simulate(qp, st, dx0);
+    while (1) {
+        double J0, res = 0.0, slope;
+        gradient(qp, st);
+        for (k = 0; k < N; ++k) {
+            tavn_qp_stage *c = &st[k];
+            for (a = 0; a < NU; ++a) {
+                double step = c->du[a] - clampd(c->du[a] - c->g[a] / c->R[a + NU * a], c->lb[a], c->ub[a]);
+                if (fabs(step) > res) res = fabs(step);
+            }
+        }
+        /* epsilon-binding set (Bertsekas): within eps = min(res, 0.1 width) of a bound
+         * with the gradient pointing outward */
+        for (k = 0; k < N; ++k) {
+            tavn_qp_stage *c = &st[k];
+            for (a = 0; a < NU; ++a) {
+                double eps = 0.1 * (c->ub[a] - c->lb[a]);
+                int at_lb, at_ub;
+                if (res < eps) eps = res;
+                if (eps < BOUND_TOL) eps = BOUND_TOL;
+                at_lb = c->du[a] <= c->lb[a] + eps;
+                at_ub = c->du[a] >= c->ub[a] - eps;
+                c->act[a] = (at_lb && c->g[a] > 0.0) ? -1 : ((at_ub && c->g[a] < 0.0) ? 1 : 0);
+            }
+        }
+        if (res <= KKT_TOL) {
+            for (k = 0; k < N; ++k)
+                for (a = 0; a < NU; ++a)
+                    if (st[k].act[a]) st[k].du[a] = bound_of(&st[k], a);
+            simulate(qp, st, dx0);
+            gradient(qp, st);
+            return TAVN_OK;
+        }
+        if (qp->iter >= qp->max_iter) return TAVN_QP_MAX_ITER;
+        ++qp->iter;
+        J0 = tavn_qp_objective(qp, st);
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a) st[k].du_old[a] = st[k].du[a];
+        /* Newton on the free components with the binding ones held where they are,
+         * scaled gradient on the binding ones (projected onto the bounds below) */
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a) st[k].fix[a] = st[k].du[a];
+        s = factor(qp, st, 1);
+        qp->factored = 0;
+        if (s) return s;
+        forward(qp, st, dx0, 0);
+        slope = 0.0;
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a)
+                st[k].d[a] = st[k].act[a] ? -st[k].g[a] / st[k].R[a + NU * a]
+                                          : st[k].du[a] - st[k].du_old[a];
+        for (ls = 0; ls < 40; ++ls) {
+            double alpha = ldexp(1.0, -ls), J;
+            slope = 0.0;
+            for (k = 0; k < N; ++k)
+                for (a = 0; a < NU; ++a) {
+                    tavn_qp_stage *c = &st[k];
+                    c->du[a] = clampd(c->du_old[a] + alpha * c->d[a], c->lb[a], c->ub[a]);
+                    slope += c->g[a] * (c->du[a] - c->du_old[a]);
+                }
+            simulate(qp, st, dx0);
+            J = tavn_qp_objective(qp, st);
+            if (J <= J0 + 1e-4 * slope || fabs(J - J0) <= 1e-15 * (1.0 + fabs(J0))) break;
+        }
+        if (ls == 40) {
+            for (k = 0; k < N; ++k)
+                for (a = 0; a < NU; ++a) st[k].du[a] = st[k].du_old[a];
+            simulate(qp, st, dx0);
+            gradient(qp, st);
+            return TAVN_QP_MAX_ITER;
+        }
+    }
+}
+
+static int check_solution(const tavn_qp *qp, const tavn_qp_stage *st)
+{
+    int k;
+    for (k = 0; k <= qp->N; ++k) {
+        if (!finite_vec(st[k].dx, NX) || !finite_vec(st[k].lam, NX)) return TAVN_NONFINITE_RESULT;
+        if (k < qp->N && (!finite_vec(st[k].du, NU) || !finite_vec(st[k].g, NU)))
+            return TAVN_NONFINITE_RESULT;
+    }
+    return TAVN_OK;
+}
+
+#define CYCLE 100   /* internal: the active set repeated (terminal mode) */
+
+/* Active-set iterations from the current factorisation. */
+static int active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int s, i;
+    if (!qp->factored) {
+        s = tavn_qp_factor(qp, st);
+        if (s) return s;
+    }
+    qp->nhist = 0;
+    qp->hist[qp->nhist++] = act_hash(qp, st);
+    while (1) {
+        unsigned long long h;
+        int seen = 0;
+        solve_fixed(qp, st, dx0);
+        if (update_active(qp, st) == 0) break;
+        qp->factored = 0;
+        if (qp->iter >= qp->max_iter) {
+            project(qp, st);
+            simulate(qp, st, dx0);
+            gradient(qp, st);
+            s = check_solution(qp, st);
+            return s ? s : TAVN_QP_MAX_ITER;
+        }
+        ++qp->iter;
+        h = act_hash(qp, st);
+        for (i = 0; i < qp->nhist && i < TAVN_QP_HIST; ++i)
+            if (qp->hist[i] == h) seen = 1;
+        qp->hist[qp->nhist % TAVN_QP_HIST] = h;
+        qp->nhist++;
+        if (seen) {
+            if (qp->terminal) return CYCLE;
+            qp->fallback = 1;
+            s = projected_newton(qp, st, dx0);
+            qp->factored = 0;
+            if (s == TAVN_OK || s == TAVN_QP_MAX_ITER) {
+                int c = check_solution(qp, st);
+                if (c) return c;
+            }
+            return s;
+        }
+        s = tavn_qp_factor(qp, st);
+        if (s) return s;
+    }
+    return check_solution(qp, st);
+}
+
+/* Terminal mode, robust path: maximise the concave dual d(nu) of the box QP whose
+ * terminal cost carries nu (each inner solve has no terminal constraint), by Newton
+ * steps Y_N dnu = c - dx_N (Y_N of the inner solution's active set, regularised when
+ * singular) with an Armijo search on d. */
+/* Inner problem of dual_newton: the box QP with terminal cost q_N + nu; *dual = d(nu). */
+static int inner(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, const double *qN,
+                 const double *nu, double *dual)
+{
+    int i, s;
+    for (i = 0; i < NX; ++i) st[qp->N].q[i] = qN[i] + nu[i];
+    qp->terminal = 0;
+    qp->factored = 0;
+    qp->iter = 0;
+    s = active_set(qp, st, dx0);
+    qp->terminal = 1;
+    *dual = tavn_qp_objective(qp, st);
+    for (i = 0; i < NX; ++i) *dual -= nu[i] * qp->c[i];
+    return s;
+}
+
+static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int N = qp->N, i, outer, s, ls;
+    double qN[NX], nu[NX], r[NX], dnu[NX], trial[NX], d0, d1, scale = 1.0;
+    for (i = 0; i < NX; ++i) {
+        qN[i] = st[N].q[i];
+        nu[i] = 0.0;
+        if (fabs(qp->c[i]) > scale) scale = fabs(qp->c[i]);
+    }
+    s = inner(qp, st, dx0, qN, nu, &d0);
+    for (outer = 0; s == TAVN_OK; ++outer) {
+        double rn = 0.0, slope = 0.0, big = 0.0;
+        for (i = 0; i < NX; ++i) {
+            r[i] = qp->c[i] - st[N].dx[i];
+            if (fabs(r[i]) > rn) rn = fabs(r[i]);
+        }
+        if (rn <= 1e-11 * scale) break;
+        if (outer >= 4 * qp->max_iter) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
+        /* Y_N = d dx_N / d nu of the current active set, regularised if singular */
+        for (i = 0; i < NX; ++i) st[N].q[i] = qN[i];
+        s = tavn_qp_factor(qp, st);
+        if (s == TAVN_QP_TERMINAL_SINGULAR) {
+            for (i = 0; i < NX * NX; ++i) {
+                qp->M[i] = st[N].Y[i];
+                if (fabs(qp->M[i]) > big) big = fabs(qp->M[i]);
+            }
+            for (i = 0; i < NX; ++i) qp->M[i + NX * i] -= 1e-9 * (big > 0.0 ? big : 1.0);
+            s = lu_factor(qp->M, qp->piv);
+        }
+        if (s) break;
+        for (i = 0; i < NX; ++i) dnu[i] = r[i];
+        lu_solve(qp->M, qp->piv, dnu);
+        for (i = 0; i < NX; ++i) slope -= r[i] * dnu[i];   /* grad d = dx_N - c = -r */
+        if (!(slope > 0.0)) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
+        for (ls = 0; ls < 30; ++ls) {
+            double alpha = ldexp(1.0, -ls);
+            for (i = 0; i < NX; ++i) trial[i] = nu[i] + alpha * dnu[i];
+            s = inner(qp, st, dx0, qN, trial, &d1);
+            if (s) break;
+            if (d1 >= d0 + 1e-4 * alpha * slope || fabs(d1 - d0) <= 1e-14 * (1.0 + fabs(d0))) break;
+        }
+        if (s) break;
+        if (ls == 30) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
+        for (i = 0; i < NX; ++i) nu[i] = trial[i];
+        d0 = d1;
+    }
+    /* lam_N of the last inner solve already includes nu: the original problem's multiplier */
+    for (i = 0; i < NX; ++i) {
+        st[N].q[i] = qN[i];
+        qp->nu[i] = nu[i];
+    }
+    qp->factored = 0;
+    qp->fallback = 2;
+    if (s == TAVN_QP_MAX_ITER) s = TAVN_QP_TERMINAL_SINGULAR;
+    return s ? s : check_solution(qp, st);
+}
+
+int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int s;
+    if (!qp || !st || !dx0) return TAVN_ERR_NULL;
+    if (!finite_vec(dx0, NX)) return TAVN_ERR_NONFINITE_INPUT;
+    qp->iter = 0;
+    qp->fallback = 0;
+    s = active_set(qp, st, dx0);
+    if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER))
+        s = dual_newton(qp, st, dx0);
+    return s;
+}
+
+int tavn_qp_solve(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int s;
+    if (!qp || !st) return TAVN_ERR_NULL;
+    s = tavn_qp_factor(qp, st);
+    if (s) return s;
+    return tavn_qp_solve_factored(qp, st, dx0);
+}

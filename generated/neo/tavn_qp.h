@@ -1,0 +1,94 @@
+/* Riccati-based primal-dual active-set solver for the box-constrained LQ problem
+ *
+ *   min  sum_{k<N} ½dx_kᵀQ_k dx_k + q_kᵀdx_k + ½du_kᵀR_k du_k + r_kᵀdu_k + ½dx_NᵀQ_N dx_N + q_Nᵀdx_N
+ *   s.t. dx_0 given, dx_{k+1} = A_k dx_k + B_k du_k + b_k, lb_k <= du_k <= ub_k,
+ *        optionally dx_N = c (terminal equality).
+ *
+ * For a fixed active set (clamped components fixed at their bound) the problem is
+ * solved exactly by one backward Riccati recursion on the free columns (tavn_qp_factor,
+ * independent of dx_0) and a forward pass (tavn_qp_solve_factored).  The active set
+ * is then updated from the bound multipliers g = R du + r + Bᵀλ_{k+1} until it no
+ * longer changes.  A repeated active set (cycling) switches to projected Newton with
+ * an Armijo line search; with the terminal constraint, a failed or cycling solve
+ * switches to Newton ascent on the dual of nu (inner box QPs without it).
+ * The terminal constraint uses the affine dependence on its multiplier nu (9 extra
+ * right-hand sides through both passes, then a pivoted LU of a 9x9 system).
+ *
+ * Matrices are dense, column-major (M[i + rows*j]).  All memory is the caller's: an
+ * array of N+1 stages (stage N holds Q_N, q_N) and a tavn_qp header.
+ */
+#ifndef TAVN_QP_H
+#define TAVN_QP_H
+
+#include "tavn_config.h"
+#include "tavn_status.h"
+
+#define TAVN_QP_HIST 16
+
+typedef struct tavn_qp_stage {
+    /* problem data (A, B, b, R, r, lb, ub unused at stage N) */
+    double A[TAVN_NX * TAVN_NX];
+    double B[TAVN_NX * TAVN_NU];
+    double b[TAVN_NX];
+    double Q[TAVN_NX * TAVN_NX];
+    double R[TAVN_NU * TAVN_NU];
+    double q[TAVN_NX];
+    double r[TAVN_NU];
+    double lb[TAVN_NU];
+    double ub[TAVN_NU];
+    /* solution */
+    double dx[TAVN_NX];
+    double du[TAVN_NU];
+    double lam[TAVN_NX];   /* costate: lam_k = P_k dx_k + p_k */
+    double g[TAVN_NU];     /* R du + r + Bᵀlam_{k+1}; > 0 at lb, < 0 at ub, 0 when free */
+    int act[TAVN_NU];      /* 0 free, -1 at lb, +1 at ub: in = guess, out = final */
+    /* factorisation of the current active set */
+    double P[TAVN_NX * TAVN_NX];
+    double p[TAVN_NX];
+    double K[TAVN_NU * TAVN_NX];
+    double k[TAVN_NU];
+    double L[TAVN_NU * TAVN_NU];
+    /* terminal-constraint mode: p_k += Pi_k nu, du_k += Kn_k nu, dx_k += Y_k nu */
+    double Pi[TAVN_NX * TAVN_NX];
+    double Kn[TAVN_NU * TAVN_NX];
+    double Y[TAVN_NX * TAVN_NX];
+    /* scratch (projected Newton) */
+    double du_old[TAVN_NU];
+    double d[TAVN_NU];
+    double fix[TAVN_NU];
+} tavn_qp_stage;
+
+typedef struct tavn_qp {
+    int N;
+    int max_iter;          /* active-set iterations (factorisations after the first) */
+    int terminal;          /* 1: enforce dx_N = c */
+    double c[TAVN_NX];
+    int factored;          /* factorisation valid for the stages' act[] */
+    /* statistics of the last solve */
+    int iter;
+    int factorizations;
+    int fallback;          /* 0 none, 1 projected Newton, 2 dual Newton on nu (terminal) */
+    double nu[TAVN_NX];
+    double M[TAVN_NX * TAVN_NX]; /* LU of Y_N (terminal mode) */
+    int piv[TAVN_NX];
+    unsigned long long hist[TAVN_QP_HIST];
+    int nhist;
+} tavn_qp;
+
+/* N >= 1 stages (arrays of N+1), max_iter >= 1.  Clears the terminal constraint. */
+int tavn_qp_setup(tavn_qp *qp, int N, int max_iter);
+/* c: terminal target dx_N = c (NX values), or NULL to remove the constraint. */
+int tavn_qp_set_terminal(tavn_qp *qp, const double *c);
+/* Backward recursion for the stages' current act[] (independent of dx_0). */
+int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st);
+/* Forward pass from dx0 and active-set iterations (refactoring when it changes). */
+int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0);
+/* tavn_qp_factor + tavn_qp_solve_factored. */
+int tavn_qp_solve(tavn_qp *qp, tavn_qp_stage *st, const double *dx0);
+/* Objective value of the stages' current (dx, du). */
+double tavn_qp_objective(const tavn_qp *qp, const tavn_qp_stage *st);
+
+int tavn_qp_sizeof_stage(void);
+int tavn_qp_sizeof(void);
+
+#endif

@@ -1,0 +1,20 @@
+#include "tavn_status.h"
+
+const char *tavn_status_string(int status)
+{
+    switch (status) {
+    case TAVN_OK: return "success";
+    case TAVN_QP_MAX_ITER: return "QP iteration limit reached (projected iterate used)";
+    case TAVN_QP_SINGULAR: return "QP reduced Hessian not positive definite";
+    case TAVN_QP_TERMINAL_SINGULAR: return "QP terminal constraint not reachable with the free controls";
+    case TAVN_NONFINITE_RESULT: return "non-finite value in the solution";
+    case TAVN_MODEL_ERROR: return "model function evaluation failed";
+    case TAVN_ERR_NULL: return "NULL pointer argument";
+    case TAVN_ERR_RANGE: return "stage index out of range";
+    case TAVN_ERR_NONFINITE_INPUT: return "non-finite (NaN or Inf) input";
+    case TAVN_ERR_NOT_INITIALIZED: return "solver struct not initialised";
+    case TAVN_ERR_ARGUMENT: return "invalid argument";
+    case TAVN_ERR_INPUT_RANGE: return "input out of range (magnitude above TAVN_INPUT_MAX)";
+    default: return "unknown status";
+    }
+}

@@ -1,0 +1,25 @@
+/* Status codes shared by every tavn_ solver: 0 is success, solve outcomes are
+ * positive, API errors are negative. Each code has a string (tavn_status_string). */
+#ifndef TAVN_STATUS_H
+#define TAVN_STATUS_H
+
+#define TAVN_OK 0
+/* solve outcomes */
+#define TAVN_QP_MAX_ITER 1        /* active-set limit hit; projected, re-simulated iterate used */
+#define TAVN_QP_SINGULAR 2        /* reduced Hessian not positive definite */
+#define TAVN_QP_TERMINAL_SINGULAR 3 /* terminal constraint unreachable with the free controls */
+#define TAVN_NONFINITE_RESULT 4   /* a computed quantity was NaN or Inf */
+#define TAVN_MODEL_ERROR 5        /* a generated model function reported an error */
+/* API errors */
+#define TAVN_ERR_NULL (-1)        /* NULL pointer argument */
+#define TAVN_ERR_RANGE (-2)       /* stage index out of range */
+#define TAVN_ERR_NONFINITE_INPUT (-3) /* NaN or Inf in an input */
+#define TAVN_ERR_NOT_INITIALIZED (-4) /* struct not initialised by its _init function */
+#define TAVN_ERR_ARGUMENT (-5)    /* invalid argument (size, option) */
+#define TAVN_ERR_INPUT_RANGE (-6) /* input magnitude beyond TAVN_INPUT_MAX */
+
+#define TAVN_INPUT_MAX 1e6
+
+const char *tavn_status_string(int status);
+
+#endif

@@ -1,0 +1,297 @@
+#include "tavn_tracker.h"
+
+#include <math.h>
+#include <string.h>
+
+#include "tavn_model.h"
+#include "tavn_tracker_params.h"
+
+#define NX TAVN_NX
+#define NU TAVN_NU
+#define N TAVN_TRACKER_N
+#define MAGIC 0x7461766e
+#define TWO_PI 6.283185307179586476925286766559
+
+int tavn_tracker_sizeof(void) { return (int)sizeof(tavn_tracker); }
+
+static int finite_vec(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!(v[i] - v[i] == 0.0)) return 0;
+    return 1;
+}
+
+/* 0 ok, else the status for a non-finite or oversized input */
+static int check_input(const double *v, int n)
+{
+    int i;
+    if (!finite_vec(v, n)) return TAVN_ERR_NONFINITE_INPUT;
+    for (i = 0; i < n; ++i)
+        if (fabs(v[i]) > TAVN_INPUT_MAX) return TAVN_ERR_INPUT_RANGE;
+    return TAVN_OK;
+}
+
+static double wrap(double a)
+{
+    double w = fmod(a + 0.5 * TWO_PI, TWO_PI);
+    if (w < 0.0) w += TWO_PI;
+    w -= 0.5 * TWO_PI;
+    if (w <= -0.5 * TWO_PI) w += TWO_PI;
+    return w;
+}
+
+static double clampd(double v, double lo, double hi)
+{
+    return v < lo ? lo : (v > hi ? hi : v);
+}
+
+static void hover(double *u0)
+{
+    u0[0] = 0.0;
+    u0[1] = 0.0;
+    u0[2] = 0.0;
+    u0[3] = clampd(tavn_tracker_g, tavn_tracker_u_min[3], tavn_tracker_u_max[3]);
+}
+
+static int in_bounds(const double *u)
+{
+    int i;
+    if (!finite_vec(u, NU)) return 0;
+    for (i = 0; i < NU; ++i)
+        if (!(u[i] >= tavn_tracker_u_min[i] && u[i] <= tavn_tracker_u_max[i])) return 0;
+    return 1;
+}
+
+/* The safe command: the current plan's first input, else level hover. */
+static void fallback(const tavn_tracker *t, double *u0)
+{
+    int i;
+    if (in_bounds(t->u[0]))
+        for (i = 0; i < NU; ++i) u0[i] = t->u[0][i];
+    else
+        hover(u0);
+}
+
+/* Restart the plan from level hover at x0 (after a failed solve). */
+static void reset_plan(tavn_tracker *t, const double *x0)
+{
+    int k, i;
+    double h[NU];
+    hover(h);
+    for (k = 0; k <= N; ++k) {
+        for (i = 0; i < NX; ++i) t->x[k][i] = x0 ? x0[i] : 0.0;
+        for (i = 3; i < 5; ++i) t->x[k][i] = 0.0;
+        for (i = 6; i < 9; ++i) t->x[k][i] = 0.0;
+        if (x0) t->x[k][5] = x0[5];
+        if (k < N)
+            for (i = 0; i < NU; ++i) { t->u[k][i] = h[i]; t->st[k].act[i] = 0; }
+    }
+    if (x0)
+        for (i = 0; i < NX; ++i) t->x[0][i] = x0[i];
+    t->prepared = 0;
+}
+
+int tavn_tracker_init(tavn_tracker *t)
+{
+    int k, i;
+    if (!t) return TAVN_ERR_NULL;
+    memset(t, 0, sizeof *t);
+    tavn_qp_setup(&t->qp, N, TAVN_TRACKER_QP_MAX_ITER);
+    for (k = 0; k <= N; ++k) {
+        const double *q = k < N ? tavn_tracker_Q : tavn_tracker_P;
+        for (i = 0; i < NX; ++i) t->st[k].Q[i + NX * i] = q[i];
+        if (k < N)
+            for (i = 0; i < NU; ++i) t->st[k].R[i + NU * i] = tavn_tracker_R[i];
+    }
+    reset_plan(t, 0);
+    for (k = 0; k <= N; ++k) {
+        for (i = 0; i < NX; ++i) t->x_ref[k][i] = t->x[k][i];
+        if (k < N)
+            for (i = 0; i < NU; ++i) t->u_ref[k][i] = t->u[k][i];
+    }
+    t->magic = MAGIC;
+    return TAVN_OK;
+}
+
+static int valid(const tavn_tracker *t)
+{
+    if (!t) return TAVN_ERR_NULL;
+    if (t->magic != MAGIC) return TAVN_ERR_NOT_INITIALIZED;
+    return TAVN_OK;
+}
+
+int tavn_tracker_set_reference(tavn_tracker *t, int k, const double *x_ref, const double *u_ref)
+{
+    int s = valid(t), i;
+    if (s) return s;
+    if (k < 0 || k > N) return TAVN_ERR_RANGE;
+    if (!x_ref || (k < N && !u_ref)) return TAVN_ERR_NULL;
+    if ((s = check_input(x_ref, NX)) != 0) return s;
+    if (k < N && (s = check_input(u_ref, NU)) != 0) return s;
+    for (i = 0; i < NX; ++i) t->x_ref[k][i] = x_ref[i];
+    if (k < N)
+        for (i = 0; i < NU; ++i) t->u_ref[k][i] = u_ref[i];
+    t->prepared = 0;
+    return TAVN_OK;
+}
+
+int tavn_tracker_set_disturbance(tavn_tracker *t, const double *f_ext)
+{
+    int s = valid(t), i;
+    if (s) return s;
+    if (!f_ext) return TAVN_ERR_NULL;
+    if ((s = check_input(f_ext, 3)) != 0) return s;
+    for (i = 0; i < 3; ++i) t->f_ext[i] = f_ext[i];
+    t->prepared = 0;
+    return TAVN_OK;
+}
+
+int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double *u)
+{
+    int s = valid(t), i;
+    if (s) return s;
+    if (k < 0 || k > N || (u && k == N)) return TAVN_ERR_RANGE;
+    if (x && (s = check_input(x, NX)) != 0) return s;
+    if (u) {
+        if ((s = check_input(u, NU)) != 0) return s;
+        if (!in_bounds(u)) return TAVN_ERR_INPUT_RANGE;
+    }
+    if (x)
+        for (i = 0; i < NX; ++i) t->x[k][i] = x[i];
+    if (u)
+        for (i = 0; i < NU; ++i) t->u[k][i] = u[i];
+    t->prepared = 0;
+    return TAVN_OK;
+}
+
+static int eval_stage(const double *x, const double *u, const double *f, double *xn, double *A, double *B)
+{
+    const casadi_real *arg[tavn_tracker_stage_SZ_ARG + 1];
+    casadi_real *res[tavn_tracker_stage_SZ_RES + 1];
+    casadi_int iw[tavn_tracker_stage_SZ_IW + 1];
+    casadi_real w[tavn_tracker_stage_SZ_W + 1];
+    arg[0] = x;
+    arg[1] = u;
+    arg[2] = f;
+    res[0] = xn;
+    res[1] = A;
+    res[2] = B;
+    return tavn_tracker_stage(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+}
+
+int tavn_tracker_preparation(tavn_tracker *t)
+{
+    int s = valid(t), k, i;
+    double xn[NX];
+    if (s) return s;
+    t->prepared = 0;
+    for (k = 0; k <= N; ++k) {
+        tavn_qp_stage *c = &t->st[k];
+        const double *w = k < N ? tavn_tracker_Q : tavn_tracker_P;
+        for (i = 0; i < NX; ++i) {
+            double e = t->x[k][i] - t->x_ref[k][i];
+            if (i == 5) e = wrap(e);   /* yaw reference unwrapped next to the plan's yaw */
+            c->q[i] = w[i] * e;
+        }
+        if (k == N) break;
+        if ((s = eval_stage(t->x[k], t->u[k], t->f_ext, xn, c->A, c->B)) != 0) return s;
+        for (i = 0; i < NX; ++i) c->b[i] = xn[i] - t->x[k + 1][i];
+        for (i = 0; i < NU; ++i) {
+            c->r[i] = tavn_tracker_R[i] * (t->u[k][i] - t->u_ref[k][i]);
+            c->lb[i] = tavn_tracker_u_min[i] - t->u[k][i];
+            c->ub[i] = tavn_tracker_u_max[i] - t->u[k][i];
+            if (c->lb[i] > 0.0) c->lb[i] = 0.0;
+            if (c->ub[i] < 0.0) c->ub[i] = 0.0;
+        }
+        if (!finite_vec(c->A, NX * NX) || !finite_vec(c->B, NX * NU) || !finite_vec(c->b, NX))
+            return TAVN_NONFINITE_RESULT;
+    }
+    s = tavn_qp_factor(&t->qp, t->st);
+    if (s) return s;
+    t->prepared = 1;
+    return TAVN_OK;
+}
+
+int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
+{
+    int s = valid(t), k, i;
+    double dx0[NX], m;
+    if (s) {
+        if (u0) hover(u0);
+        return s;
+    }
+    if (!u0) return TAVN_ERR_NULL;
+    fallback(t, u0);
+    if (!x0) return (t->status = TAVN_ERR_NULL);
+    if ((s = check_input(x0, NX)) != 0) return (t->status = s);
+    if (!t->prepared) s = tavn_tracker_preparation(t);
+    if (s == TAVN_OK) {
+        /* the plan's yaw follows x0 by whole turns (the model and the cost are 2 pi periodic) */
+        m = floor((x0[5] - t->x[0][5]) / TWO_PI + 0.5);
+        if (m != 0.0)
+            for (k = 0; k <= N; ++k) t->x[k][5] += m * TWO_PI;
+        for (i = 0; i < NX; ++i) dx0[i] = x0[i] - t->x[0][i];
+        s = tavn_qp_solve_factored(&t->qp, t->st, dx0);
+    }
+    t->prepared = 0;
+    if (s == TAVN_OK || s == TAVN_QP_MAX_ITER) {
+        for (k = 0; k <= N; ++k) {
+            for (i = 0; i < NX; ++i) t->x[k][i] += t->st[k].dx[i];
+            if (k < N)
+                for (i = 0; i < NU; ++i)
+                    t->u[k][i] = clampd(t->u[k][i] + t->st[k].du[i], tavn_tracker_u_min[i],
+                                        tavn_tracker_u_max[i]);
+        }
+        for (i = 0; i < NX; ++i) t->x[0][i] = x0[i];
+        for (i = 0; i < NU; ++i) u0[i] = t->u[0][i];
+    } else {
+        reset_plan(t, x0);
+    }
+    return (t->status = s);
+}
+
+int tavn_tracker_step(tavn_tracker *t, const double *x0, double *u0)
+{
+    return tavn_tracker_feedback(t, x0, u0);
+}
+
+int tavn_tracker_shift(tavn_tracker *t)
+{
+    int s = valid(t), k, i;
+    double xn[NX];
+    if (s) return s;
+    for (k = 0; k < N; ++k) {
+        for (i = 0; i < NX; ++i) t->x[k][i] = t->x[k + 1][i];
+        if (k < N - 1)
+            for (i = 0; i < NU; ++i) {
+                t->u[k][i] = t->u[k + 1][i];
+                t->st[k].act[i] = t->st[k + 1].act[i];
+            }
+    }
+    if (eval_stage(t->x[N - 1], t->u[N - 1], t->f_ext, xn, 0, 0) == TAVN_OK && finite_vec(xn, NX))
+        for (i = 0; i < NX; ++i) t->x[N][i] = xn[i];
+    t->prepared = 0;
+    return TAVN_OK;
+}
+
+int tavn_tracker_get_solution(const tavn_tracker *t, int k, double *x, double *u)
+{
+    int s = valid(t), i;
+    if (s) return s;
+    if (k < 0 || k > N) return TAVN_ERR_RANGE;
+    if (x)
+        for (i = 0; i < NX; ++i) x[i] = t->x[k][i];
+    if (u && k < N)
+        for (i = 0; i < NU; ++i) u[i] = t->u[k][i];
+    return TAVN_OK;
+}
+
+int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback_mode)
+{
+    int s = valid(t);
+    if (s) return s;
+    if (iterations) *iterations = t->qp.iter;
+    if (fallback_mode) *fallback_mode = t->qp.fallback;
+    return TAVN_OK;
+}

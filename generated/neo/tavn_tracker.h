@@ -1,0 +1,52 @@
+/* Real-time-iteration NMPC tracker (paper eq. 5): multiple shooting, Gauss-Newton,
+ * box limits on u, f_ext held over the horizon, preparation / feedback split.
+ *
+ * Typical use at each control tick:
+ *   tavn_tracker_set_reference(&t, k, x_ref, u_ref);   k = 0..N (optional)
+ *   tavn_tracker_set_disturbance(&t, f_ext);            (optional)
+ *   tavn_tracker_step(&t, x0, u0);                      apply u0
+ * or, to cut the latency after the state arrives, call tavn_tracker_preparation()
+ * once the references are set and tavn_tracker_feedback() when x0 arrives.  Changing
+ * references or disturbance after preparation makes feedback prepare again.
+ * Callers whose tick equals TAVN_TRACKER_DT call tavn_tracker_shift() after each step.
+ *
+ * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
+ * non-zero status u0 is finite, inside the bounds and safe: the QP's projected
+ * feasible iterate on TAVN_QP_MAX_ITER, else the first input of the current (shifted
+ * previous) plan, else level hover.
+ */
+#ifndef TAVN_TRACKER_H
+#define TAVN_TRACKER_H
+
+#include "tavn_config.h"
+#include "tavn_status.h"
+#include "tavn_qp.h"
+
+typedef struct tavn_tracker {
+    tavn_qp qp;
+    tavn_qp_stage st[TAVN_TRACKER_N + 1];
+    double x[TAVN_TRACKER_N + 1][TAVN_NX];   /* plan = linearisation point */
+    double u[TAVN_TRACKER_N][TAVN_NU];
+    double x_ref[TAVN_TRACKER_N + 1][TAVN_NX];
+    double u_ref[TAVN_TRACKER_N][TAVN_NU];
+    double f_ext[3];
+    int prepared;      /* linearisation and factorisation match the plan and data */
+    int status;        /* status of the last feedback */
+    int magic;
+} tavn_tracker;
+
+int tavn_tracker_init(tavn_tracker *t);
+int tavn_tracker_set_reference(tavn_tracker *t, int k, const double *x_ref, const double *u_ref);
+int tavn_tracker_set_disturbance(tavn_tracker *t, const double *f_ext);
+int tavn_tracker_preparation(tavn_tracker *t);
+int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0);
+int tavn_tracker_step(tavn_tracker *t, const double *x0, double *u0);
+int tavn_tracker_shift(tavn_tracker *t);
+int tavn_tracker_get_solution(const tavn_tracker *t, int k, double *x, double *u);
+/* Overwrite the warm start at stage k (x at k = 0..N, u at k = 0..N-1; either may be NULL). */
+int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double *u);
+/* Active-set iterations and fallback mode (0 none, 1 projected Newton, 2 dual Newton) of the last QP. */
+int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback);
+int tavn_tracker_sizeof(void);
+
+#endif

@@ -1,0 +1,178 @@
+"""tavn-gen build: reproducible files, manifest, C model functions vs NumPy, symbols, flags."""
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tavn_gen import binding, codegen, reference
+from tavn_gen.config import from_dict, default_dict, load_config
+
+REPO = Path(__file__).resolve().parent.parent
+BINARY = (".o", ".a", ".so")
+
+
+@pytest.fixture(scope="session")
+def lib(tmp_path_factory):
+    out = tmp_path_factory.getbasetemp() / "tavn_neo_build"
+    if not (out / "libtavn.so").is_file():
+        codegen.generate(load_config("neo"), out)
+        codegen.compile_library(out)
+    return binding.Library(out)
+
+
+def _files(d):
+    return {p.name: p.read_bytes() for p in Path(d).iterdir()
+            if p.is_file() and not p.name.endswith(BINARY)}
+
+
+def test_build_is_byte_identical(tmp_path, cfg):
+    codegen.generate(cfg, tmp_path / "a")
+    codegen.generate(cfg, tmp_path / "b")
+    assert _files(tmp_path / "a") == _files(tmp_path / "b")
+
+
+def test_committed_generated_neo_is_current(tmp_path, cfg):
+    committed = REPO / "generated" / "neo"
+    assert committed.is_dir(), "generated/neo/ missing: run `tavn-gen build`"
+    codegen.generate(cfg, tmp_path)
+    fresh, old = _files(tmp_path), _files(committed)
+    assert sorted(fresh) == sorted(old)
+    for name in fresh:
+        assert fresh[name] == old[name], f"generated/neo/{name} differs: run `tavn-gen build`"
+    tracked = subprocess.run(["git", "ls-files", "generated/neo"], cwd=REPO, capture_output=True,
+                             text=True).stdout.split()
+    assert not [t for t in tracked if t.endswith(BINARY)]
+
+
+def test_manifest(tmp_path, cfg):
+    res = codegen.generate(cfg, tmp_path)
+    m = json.loads((tmp_path / "tavn_manifest.json").read_text())
+    assert m == res.manifest
+    for key in ("prefix", "generator_version", "config_hash", "nx", "nu", "state_order",
+                "control_order", "model", "camera", "tracker"):
+        assert key in m
+    assert m["config_hash"] == cfg.hash() and m["nx"] == 9 and m["nu"] == 4
+    assert set(m["model"]) >= {"tau_roll", "k_roll", "tau_pitch", "k_pitch", "drag_kd", "g"}
+    assert set(m["camera"]) >= {"width", "height", "fx", "fy", "cx", "cy", "p_cb", "R_bc"}
+    assert set(m["tracker"]) >= {"N", "dt", "rk4_substeps", "Q", "R", "P", "u_min", "u_max"}
+    assert m["tracker"]["Q"] == list(cfg.tracker.Q) and m["tracker"]["u_max"] == list(cfg.limits.u_max)
+    assert m["camera"]["R_bc"] == [list(r) for r in cfg.camera.R_bc]
+    assert "tavn_tracker.h" in m["files"] and "Makefile" in m["files"]
+
+
+def test_every_plain_source_is_compiled(tmp_path, cfg):
+    codegen.generate(cfg, tmp_path)
+    mk = (tmp_path / "Makefile").read_text()
+    srcs = mk.split("SRCS = ")[1].split("\n")[0].split()
+    plain = [n for n in codegen.plain_sources() if n.endswith(".c")]
+    assert set(plain) <= set(srcs) and "tavn_model.c" in srcs and srcs == sorted(srcs)
+
+
+@pytest.mark.compiler
+def test_strict_warning_flags(tmp_path, cfg):
+    codegen.generate(cfg, tmp_path)
+    for c in sorted(tmp_path.glob("*.c")):
+        subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2",
+                        "-c", str(c), "-o", str(tmp_path / (c.stem + ".o"))], check=True,
+                       capture_output=True)
+
+
+def _nm(path, *flags):
+    out = subprocess.run(["nm", *flags, str(path)], capture_output=True, text=True, check=True).stdout
+    return [line.split()[-1] for line in out.splitlines() if line.strip() and not line.endswith(":")]
+
+
+@pytest.mark.compiler
+def test_symbols_prefixed_and_no_allocation(lib):
+    a = lib.folder / "libtavn.a"
+    defined = _nm(a, "-g", "--defined-only")
+    assert defined and all(s.startswith("tavn_") for s in defined), \
+        [s for s in defined if not s.startswith("tavn_")]
+    undefined = set(_nm(a, "-u"))
+    banned = {"malloc", "calloc", "realloc", "free", "printf", "fprintf", "puts", "exit", "abort"}
+    assert not undefined & banned, undefined & banned
+
+
+@pytest.mark.compiler
+def test_other_prefix(tmp_path):
+    d = default_dict()
+    d["prefix"] = "quad"
+    cfg = from_dict(d)
+    res = codegen.generate(cfg, tmp_path)
+    assert all(not n.startswith("tavn_") for n in res.files)
+    for n in res.files:
+        text = (tmp_path / n).read_text()
+        assert "tavn_" not in text.replace("tavn-gen", "") or n.endswith(".md"), n
+    codegen.compile_library(tmp_path, make_args=("CFLAGS=-std=c99 -O1 -Wall -Wextra -Wpedantic -Werror",))
+    defined = _nm(tmp_path / "libquad.a", "-g", "--defined-only")
+    assert all(s.startswith("quad_") for s in defined)
+    t = binding.Tracker(tmp_path)
+    assert np.all(np.isfinite(t.step(np.zeros(9))))
+
+
+@pytest.mark.compiler
+@pytest.mark.skipif(shutil.which("aarch64-linux-gnu-gcc") is None, reason="no aarch64 cross compiler")
+def test_cross_build_aarch64(tmp_path, cfg):
+    codegen.generate(cfg, tmp_path)
+    subprocess.run(["make", "-C", str(tmp_path), "CC=aarch64-linux-gnu-gcc", "AR=aarch64-linux-gnu-ar"],
+                   check=True, capture_output=True)
+    info = subprocess.run(["file", str(tmp_path / "libtavn.so")], capture_output=True, text=True).stdout
+    assert "aarch64" in info or "ARM" in info
+
+
+def _richardson(f, x, i, h=1e-2):
+    """d f / d x_i by central differences with two Richardson steps (error O(h^6))."""
+    def D(hh):
+        e = np.zeros_like(x)
+        e[i] = hh
+        return (f(x + e) - f(x - e)) / (2 * hh)
+    D1, D2, D3 = D(h), D(h / 2), D(h / 4)
+    E1, E2 = (4 * D2 - D1) / 3, (4 * D3 - D2) / 3
+    return (16 * E2 - E1) / 15
+
+
+@pytest.mark.compiler
+def test_model_functions_match_numpy_reference(lib, cfg):
+    rng = np.random.default_rng(9)
+    stage = binding.ModelFunction(lib, "tracker_stage")
+    pstage = binding.ModelFunction(lib, "planner_stage")
+    dyn = binding.ModelFunction(lib, "dynamics")
+    img = binding.ModelFunction(lib, "image_residual")
+    h, ns = cfg.tracker.dt, cfg.tracker.rk4_substeps
+    for _ in range(10):
+        x = np.concatenate([rng.normal(size=3) * 5, rng.uniform(-0.4, 0.4, 2), rng.uniform(-3, 3, 1),
+                            rng.normal(size=3)])
+        u = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4), rng.uniform(-1, 1),
+                      rng.uniform(6, 18)])
+        fe = rng.normal(size=3)
+        (xdot,) = dyn(x, u, fe)
+        assert np.abs(xdot - reference.dynamics(cfg, x, u, fe)).max() <= 1e-10
+        xn, A, B = stage(x, u, fe)
+        assert np.abs(xn - reference.rk4(cfg, x, u, fe, h, ns)).max() <= 1e-10
+        fx = lambda z: reference.rk4(cfg, z, u, fe, h, ns)
+        fu = lambda z: reference.rk4(cfg, x, z, fe, h, ns)
+        A_ref = np.column_stack([_richardson(fx, x, i) for i in range(9)])
+        B_ref = np.column_stack([_richardson(fu, u, i) for i in range(4)])
+        assert np.abs(A - A_ref).max() <= 1e-10
+        assert np.abs(B - B_ref).max() <= 1e-10
+        hp = 0.12
+        xn2, _, _ = pstage(x, u, fe, hp)
+        assert np.abs(xn2 - reference.rk4(cfg, x, u, fe, hp, cfg.planner.rk4_substeps)).max() <= 1e-10
+        P = x[:3] + np.array([6.0, 1.0, -1.0])
+        pi = np.array([376.0, 240.0])
+        r, J = img(x, P, pi)
+        r_ref = reference.image_residual(cfg, x, P, pi)
+        assert np.abs(r - r_ref).max() <= 1e-10 * (1 + np.abs(r_ref).max())
+        J_ref = np.column_stack([_richardson(lambda z: reference.image_residual(cfg, z, P, pi), x, i,
+                                             h=1e-3) for i in range(9)])
+        assert np.abs(J - J_ref).max() <= 1e-8 * (1 + np.abs(J_ref).max())
+
+
+@pytest.mark.compiler
+def test_cli_build(tmp_path):
+    from tavn_gen.cli import main
+    assert main(["build", "--out", str(tmp_path), "--build"]) == 0
+    assert (tmp_path / "libtavn.a").is_file() and (tmp_path / "libtavn.so").is_file()

@@ -1,0 +1,223 @@
+"""The Riccati active-set QP solver (templates/c/tavn_qp.c) against dense KKT solves in NumPy."""
+import numpy as np
+import pytest
+
+from tavn_gen import binding, codegen
+from tavn_gen.config import load_config
+
+pytestmark = pytest.mark.compiler
+NX, NU = 9, 4
+
+
+@pytest.fixture(scope="session")
+def lib(tmp_path_factory):
+    out = tmp_path_factory.getbasetemp() / "tavn_neo_build"
+    if not (out / "libtavn.so").is_file():
+        codegen.generate(load_config("neo"), out)
+        codegen.compile_library(out)
+    return binding.Library(out)
+
+
+def random_lq(rng, N, bound_scale=None, dense_q=True):
+    """A random LQ problem: stable-ish random dynamics, PSD dense Q_k, PD dense R_k."""
+    st = []
+    for k in range(N + 1):
+        M = rng.normal(size=(NX, NX))
+        Q = M @ M.T / NX if dense_q else np.diag(rng.uniform(0.0, 2.0, NX))
+        W = rng.normal(size=(NU, NU))
+        R = W @ W.T / NU + 0.5 * np.eye(NU)
+        A = np.eye(NX) + 0.1 * rng.normal(size=(NX, NX))
+        B = rng.normal(size=(NX, NU))
+        s = dict(Q=Q, q=rng.normal(size=NX), R=R, r=rng.normal(size=NU), A=A, B=B,
+                 b=0.1 * rng.normal(size=NX))
+        if bound_scale is None:
+            s["lb"], s["ub"] = -1e6 * np.ones(NU), 1e6 * np.ones(NU)
+        else:
+            s["lb"] = -bound_scale * rng.uniform(0.2, 1.0, NU)
+            s["ub"] = bound_scale * rng.uniform(0.2, 1.0, NU)
+        st.append(s)
+    return st
+
+
+def dense_kkt(st, N, dx0, fixed=None, terminal=None):
+    """Solve the equality-constrained QP (du components in ``fixed`` held at given values)."""
+    nz = (N + 1) * NX + N * NU
+    ix = lambda k: slice(k * NX, (k + 1) * NX)
+    iu = lambda k: slice((N + 1) * NX + k * NU, (N + 1) * NX + (k + 1) * NU)
+    H = np.zeros((nz, nz))
+    h = np.zeros(nz)
+    rows, rhs = [], []
+    for k in range(N + 1):
+        H[ix(k), ix(k)] = st[k]["Q"]
+        h[ix(k)] = st[k]["q"]
+    for k in range(N):
+        H[iu(k), iu(k)] = st[k]["R"]
+        h[iu(k)] = st[k]["r"]
+    C0 = np.zeros((NX, nz))
+    C0[:, ix(0)] = np.eye(NX)
+    rows.append(C0)
+    rhs.append(dx0)
+    for k in range(N):
+        C = np.zeros((NX, nz))
+        C[:, ix(k + 1)] = -np.eye(NX)
+        C[:, ix(k)] = st[k]["A"]
+        C[:, iu(k)] = st[k]["B"]
+        rows.append(C)
+        rhs.append(-st[k]["b"])
+    fixed_rows = []
+    for (k, i), v in sorted((fixed or {}).items()):
+        C = np.zeros((1, nz))
+        C[0, iu(k).start + i] = 1.0
+        rows.append(C)
+        rhs.append([v])
+        fixed_rows.append((k, i))
+    if terminal is not None:
+        C = np.zeros((NX, nz))
+        C[:, ix(N)] = np.eye(NX)
+        rows.append(C)
+        rhs.append(terminal)
+    Cm = np.vstack(rows)
+    d = np.concatenate([np.atleast_1d(r) for r in rhs])
+    m = Cm.shape[0]
+    K = np.block([[H, Cm.T], [Cm, np.zeros((m, m))]])
+    sol = np.linalg.solve(K, np.concatenate([-h, d]))
+    z, y = sol[:nz], sol[nz:]
+    dx = np.array([z[ix(k)] for k in range(N + 1)])
+    du = np.array([z[iu(k)] for k in range(N)])
+    # multipliers of the fixed components: stationarity g + y = 0 -> g = -y
+    off = NX * (N + 1)
+    gfix = {ki: -y[off + j] for j, ki in enumerate(fixed_rows)}
+    return dx, du, gfix
+
+
+def load(qp, st):
+    for k, s in enumerate(st):
+        qp.set_stage(k, **s)
+
+
+def check_kkt(qp_sol, st, N, dx0, terminal=None, tol=1e-8):
+    """The C solution equals the dense KKT solution of its own active set, and that set is optimal."""
+    act = qp_sol["act"]
+    fixed = {}
+    for k in range(N):
+        for i in range(NU):
+            if act[k, i] < 0:
+                fixed[(k, i)] = st[k]["lb"][i]
+            elif act[k, i] > 0:
+                fixed[(k, i)] = st[k]["ub"][i]
+    dx, du, gfix = dense_kkt(st, N, dx0, fixed, terminal)
+    scale = 1.0 + np.abs(du).max()
+    assert np.abs(qp_sol["dx"] - dx).max() <= tol * (1.0 + np.abs(dx).max())
+    assert np.abs(qp_sol["du"] - du).max() <= tol * scale
+    for (k, i), g in gfix.items():
+        assert qp_sol["g"][k, i] == pytest.approx(g, abs=tol * (1.0 + abs(g)))
+        # dual feasibility: multiplier sign of the clamped bound
+        assert g * act[k, i] <= 1e-9 * (1.0 + abs(g))
+    lb = np.array([s["lb"] for s in st[:N]])
+    ub = np.array([s["ub"] for s in st[:N]])
+    assert np.all(du >= lb - 1e-9) and np.all(du <= ub + 1e-9)
+    free = act == 0
+    assert np.abs(qp_sol["g"][free]).max(initial=0.0) <= 1e-7
+    return len(fixed)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_unconstrained_matches_dense_kkt(lib, seed):
+    rng = np.random.default_rng(seed)
+    N = 10
+    st = random_lq(rng, N)
+    qp = binding.QP(lib, N)
+    load(qp, st)
+    dx0 = rng.normal(size=NX)
+    assert qp.solve(dx0) == 0
+    sol = qp.solution()
+    assert check_kkt(sol, st, N, dx0) == 0
+    assert sol["iter"] == 0
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_active_bounds_kkt_certificate(lib, seed):
+    rng = np.random.default_rng(100 + seed)
+    N = 12
+    st = random_lq(rng, N, bound_scale=0.5, dense_q=seed % 2 == 0)
+    qp = binding.QP(lib, N, max_iter=50)
+    load(qp, st)
+    dx0 = 2.0 * rng.normal(size=NX)
+    assert qp.solve(dx0) == 0
+    n_active = check_kkt(qp.solution(), st, N, dx0)
+    assert n_active > 0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_terminal_constraint(lib, seed):
+    rng = np.random.default_rng(200 + seed)
+    N = 8
+    bounded = seed >= 3
+    st = random_lq(rng, N, bound_scale=2.0 if bounded else None)
+    for s in st:
+        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
+    dx0 = rng.normal(size=NX)
+    # a reachable target: simulate a feasible input sequence
+    x = dx0.copy()
+    for k in range(N):
+        u = 0.5 * np.clip(rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
+        x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+    qp = binding.QP(lib, N, max_iter=50)
+    load(qp, st)
+    qp.set_terminal(x)
+    assert qp.solve(dx0) == 0
+    sol = qp.solution()
+    assert np.abs(sol["dx"][N] - x).max() <= 1e-8 * (1.0 + np.abs(x).max())
+    check_kkt(sol, st, N, dx0, terminal=x)
+
+
+def test_terminal_unreachable_is_reported(lib):
+    rng = np.random.default_rng(7)
+    N = 1   # one stage with 4 inputs cannot reach an arbitrary 9-dimensional target
+    st = random_lq(rng, N)
+    qp = binding.QP(lib, N)
+    load(qp, st)
+    qp.set_terminal(rng.normal(size=NX))
+    assert qp.solve(np.zeros(NX)) == binding.QP_TERMINAL_SINGULAR
+    assert "terminal" in lib.status_string(binding.QP_TERMINAL_SINGULAR)
+
+
+def test_iteration_limit_returns_feasible_projection(lib):
+    rng = np.random.default_rng(11)
+    N = 12
+    st = random_lq(rng, N, bound_scale=0.2)
+    qp = binding.QP(lib, N, max_iter=1)
+    load(qp, st)
+    dx0 = 3.0 * rng.normal(size=NX)
+    assert qp.solve(dx0) == binding.QP_MAX_ITER
+    sol = qp.solution()
+    lb = np.array([s["lb"] for s in st[:N]])
+    ub = np.array([s["ub"] for s in st[:N]])
+    assert np.all(sol["du"] >= lb) and np.all(sol["du"] <= ub)
+    x = dx0
+    for k in range(N):  # re-simulated: the iterate satisfies the dynamics
+        assert np.abs(sol["dx"][k] - x).max() <= 1e-10 * (1.0 + np.abs(x).max())
+        x = st[k]["A"] @ x + st[k]["B"] @ sol["du"][k] + st[k]["b"]
+
+
+def test_bad_warm_start_active_set(lib):
+    """A wrong initial active set (every input clamped at its upper bound) still converges."""
+    rng = np.random.default_rng(21)
+    N = 12
+    for trial in range(5):
+        st = random_lq(rng, N, bound_scale=0.5)
+        qp = binding.QP(lib, N, max_iter=60)
+        load(qp, st)
+        for k in range(N):
+            qp.st[k].act[:] = [1] * NU
+        dx0 = 2.0 * rng.normal(size=NX)
+        assert qp.solve(dx0) == 0
+        check_kkt(qp.solution(), st, N, dx0)
+
+
+def test_nonfinite_dx0_is_an_api_error(lib):
+    qp = binding.QP(lib, 3)
+    load(qp, random_lq(np.random.default_rng(0), 3))
+    with pytest.raises(binding.TrackerError) as e:
+        qp.solve(np.full(NX, np.nan))
+    assert e.value.status == binding.ERR_NONFINITE_INPUT
