@@ -137,16 +137,16 @@ def library_path(cfg: Config, lib=None, build: bool = True) -> Path:
     from . import codegen
     out = codegen.default_out(cfg)
     man = out / f"{cfg.prefix}_manifest.json"
-    so = out / f"lib{cfg.prefix}.so"
     import json
-    fresh = man.is_file() and so.is_file() and \
-        json.loads(man.read_text()).get("config_hash") == cfg.hash()
+    fresh = man.is_file() and json.loads(man.read_text()).get("config_hash") == cfg.hash()
     if not fresh:
         if not build:
             raise FlightError(f"no library for config {cfg.name!r} (hash {cfg.hash()[:12]}) in "
                               f"{out}: run `tavn-gen build --build`")
         codegen.generate(cfg, out)
-        so = codegen.compile_library(out)
+    # make is incremental: this compiles a generated folder whose library is missing or
+    # older than its sources, and costs a few ms otherwise
+    so = codegen.compile_library(out)
     return so
 
 
