@@ -208,7 +208,8 @@ def qp_structs(nx: int, nu: int):
 
     class Stage(ctypes.Structure):
         _fields_ = [("A", d * (nx * nx)), ("B", d * (nx * nu)), ("b", d * nx),
-                    ("Q", d * (nx * nx)), ("R", d * (nu * nu)), ("q", d * nx), ("r", d * nu),
+                    ("Q", d * (nx * nx)), ("R", d * (nu * nu)), ("S", d * (nu * nx)),
+                    ("q", d * nx), ("r", d * nu),
                     ("lb", d * nu), ("ub", d * nu), ("dx", d * nx), ("du", d * nu),
                     ("lam", d * nx), ("g", d * nu), ("act", ctypes.c_int * nu),
                     ("P", d * (nx * nx)), ("p", d * nx), ("K", d * (nu * nx)), ("k", d * nu),
@@ -241,10 +242,11 @@ class QP:
             getattr(self.L.lib, f"{self.L.prefix}_qp_{name}").restype = ctypes.c_int
         self.L.check("qp_setup", self.L.fn("qp_setup")(ctypes.byref(self.h), N, max_iter))
 
-    def set_stage(self, k, Q=None, q=None, R=None, r=None, A=None, B=None, b=None, lb=None, ub=None):
+    def set_stage(self, k, Q=None, q=None, R=None, r=None, A=None, B=None, b=None, lb=None, ub=None,
+                  S=None):
         s = self.st[k]
         for name, val in (("Q", Q), ("q", q), ("R", R), ("r", r), ("A", A), ("B", B), ("b", b),
-                          ("lb", lb), ("ub", ub)):
+                          ("lb", lb), ("ub", ub), ("S", S)):
             if val is not None:
                 arr = np.asarray(val, float)
                 flat = arr.ravel(order="F") if arr.ndim == 2 else arr.ravel()

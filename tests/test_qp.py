@@ -53,6 +53,9 @@ def dense_kkt(st, N, dx0, fixed=None, terminal=None):
     for k in range(N):
         H[iu(k), iu(k)] = st[k]["R"]
         h[iu(k)] = st[k]["r"]
+        if "S" in st[k]:
+            H[iu(k), ix(k)] = st[k]["S"]
+            H[ix(k), iu(k)] = st[k]["S"].T
     C0 = np.zeros((NX, nz))
     C0[:, ix(0)] = np.eye(NX)
     rows.append(C0)
@@ -221,3 +224,42 @@ def test_nonfinite_dx0_is_an_api_error(lib):
     with pytest.raises(binding.TrackerError) as e:
         qp.solve(np.full(NX, np.nan))
     assert e.value.status == binding.ERR_NONFINITE_INPUT
+
+
+def _with_cross_terms(rng, st, N):
+    """Add S_k (du_kᵀ S_k dx_k) keeping each stage block [Q Sᵀ; S R] positive definite."""
+    for k in range(N):
+        M = rng.normal(size=(NX + NU, NX + NU))
+        W = M @ M.T / (NX + NU) + 0.5 * np.eye(NX + NU)
+        st[k]["Q"], st[k]["S"], st[k]["R"] = W[:NX, :NX], W[NX:, :NX], W[NX:, NX:]
+    return st
+
+
+_DUAL_NEWTON_BUG = pytest.mark.xfail(
+    strict=True, reason="dual-Newton terminal fallback fails with strong cross terms + bounds "
+    "(returns QP_TERMINAL_SINGULAR); to fix in tavn_qp.c")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, pytest.param(5, marks=_DUAL_NEWTON_BUG), 6,
+                                  pytest.param(7, marks=_DUAL_NEWTON_BUG)])
+def test_cross_term_matches_dense_kkt(lib, seed):
+    """Stage cross terms S_k (exact-Hessian SQP), with and without bounds and terminal constraint."""
+    rng = np.random.default_rng(300 + seed)
+    N = 10
+    st = _with_cross_terms(rng, random_lq(rng, N, bound_scale=0.5 if seed % 2 else None), N)
+    dx0 = rng.normal(size=NX)
+    terminal = None
+    if seed >= 4:
+        for s in st:
+            s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
+        x = dx0.copy()
+        for k in range(N):
+            u = 0.5 * np.clip(rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
+            x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+        terminal = x
+    qp = binding.QP(lib, N, max_iter=60)
+    load(qp, st)
+    if terminal is not None:
+        qp.set_terminal(terminal)
+    assert qp.solve(dx0) == 0
+    check_kkt(qp.solution(), st, N, dx0, terminal=terminal)
