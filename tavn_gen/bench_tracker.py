@@ -1,0 +1,241 @@
+"""``tavn-gen bench tracker``: time the generated RTI tracker in a closed-loop flight.
+
+The tracker is built (for ``--N`` if it differs from the config) into a temp dir; a small
+C harness (``templates/bench_tracker.c.j2``) times each call with CLOCK_MONOTONIC in C.
+The flight runs on the NumPy reference model at 100 Hz: hover → a point 5 m away with
+a 90° yaw along a smooth moving reference, then a slow circle.  The peer is CasADi's
+``sqpmethod`` (qpsol ``qrqp``, ``max_iter`` 1) on the same OCP, warm-started from its
+previous solution, as generated C code timed by the same harness.
+"""
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import jinja2
+import numpy as np
+
+from . import codegen, reference
+from .binding import Library, Tracker
+from .config import load_config
+
+_D = ctypes.POINTER(ctypes.c_double)
+
+
+def reference_at(t: float, goal_dist=5.0, T_move=4.0):
+    """Moving reference: smoothstep to (5, 0, 0) with yaw 90°, then a 1 m circle at 0.3 rad/s."""
+    x = np.zeros(9)
+    if t < T_move:
+        s = t / T_move
+        b = s * s * (3 - 2 * s)
+        x[0] = goal_dist * b
+        x[5] = 0.5 * np.pi * b
+    else:
+        w = 0.3 * (t - T_move)
+        x[0] = goal_dist + np.sin(w)
+        x[1] = 1.0 - np.cos(w)
+        x[5] = 0.5 * np.pi + 0.2 * np.sin(w)
+    return x
+
+
+def _harness(folder: Path, prefix: str) -> ctypes.CDLL:
+    tpl = Path(codegen.resources.files("tavn_gen.templates")) / "bench_tracker.c.j2"
+    src = jinja2.Template(tpl.read_text(), undefined=jinja2.StrictUndefined).render(prefix=prefix)
+    c = folder / "bench_harness.c"
+    c.write_text(src)
+    so = folder / "bench_harness.so"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", str(so), str(c),
+                    f"-I{folder}", f"-L{folder}", f"-l{prefix}", f"-Wl,-rpath,{folder}"],
+                   check=True, capture_output=True)
+    return ctypes.CDLL(str(so))
+
+
+def _peer(cfg, folder: Path):
+    """CasADi sqpmethod + qrqp, 1 iteration, on the tracker's OCP; generated and compiled."""
+    from . import model
+    t = cfg.tracker
+    N, nx, nu = t.N, 9, 4
+    F = model.discrete_step(cfg, t.rk4_substeps)
+    F = F.expand()
+    X = ca.MX.sym("X", nx, N + 1)   # MX: one copy of the stage function in the generated code
+    U = ca.MX.sym("U", nu, N)
+    p = ca.MX.sym("p", nx + nx * (N + 1) + nu * N + 3)
+    x0 = p[:nx]
+    Xr = ca.reshape(p[nx:nx + nx * (N + 1)], nx, N + 1)
+    Ur = ca.reshape(p[nx + nx * (N + 1):nx + nx * (N + 1) + nu * N], nu, N)
+    fe = p[-3:]
+    Q, R, P = (np.array(v) for v in (t.Q, t.R, t.P))
+    J = 0
+    g = [X[:, 0] - x0]
+    for k in range(N):
+        J += ca.sumsqr(np.sqrt(Q) * (X[:, k] - Xr[:, k])) + ca.sumsqr(np.sqrt(R) * (U[:, k] - Ur[:, k]))
+        g.append(F(X[:, k], U[:, k], fe, t.dt) - X[:, k + 1])
+    J += ca.sumsqr(np.sqrt(P) * (X[:, N] - Xr[:, N]))
+    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    opts = {"qpsol": "qrqp", "max_iter": 1, "print_header": False, "print_iteration": False,
+            "print_time": False, "print_status": False, "error_on_fail": False,
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                              "error_on_fail": False}}
+    S = ca.nlpsol("peer", "sqpmethod", {"x": w, "f": J, "g": ca.vertcat(*g), "p": p}, opts)
+    lbw = np.concatenate([-np.inf * np.ones(nx * (N + 1)), np.tile(cfg.u_min, N)])
+    ubw = np.concatenate([np.inf * np.ones(nx * (N + 1)), np.tile(cfg.u_max, N)])
+    ng = nx * (N + 1)
+    S.generate("peer.c", {"with_header": False})
+    return S, lbw, ubw, ng
+
+
+class _PeerC:
+    """The generated peer solver called through the harness (timed in C)."""
+
+    def __init__(self, S, folder: Path, harness):
+        import shutil
+        src = Path("peer.c")
+        shutil.move(str(src), folder / "peer.c")
+        so = folder / "peer.so"
+        subprocess.run(["gcc", "-O3", "-fPIC", "-shared", "-o", str(so), str(folder / "peer.c"), "-lm"],
+                       check=True, capture_output=True)
+        self.lib = ctypes.CDLL(str(so))
+        ll = ctypes.c_longlong
+        sz = [ll(), ll(), ll(), ll()]
+        self.lib.peer_work(*[ctypes.byref(v) for v in sz])
+        self.n_in, self.n_out = S.n_in(), S.n_out()
+        self.sizes_in = [S.nnz_in(i) for i in range(self.n_in)]
+        self.sizes_out = [S.nnz_out(i) for i in range(self.n_out)]
+        self.ins = [np.zeros(n) for n in self.sizes_in]
+        self.outs = [np.zeros(n) for n in self.sizes_out]
+        self.arg = (_D * max(sz[0].value, self.n_in))(*[x.ctypes.data_as(_D) for x in self.ins])
+        self.res = (_D * max(sz[1].value, self.n_out))(*[x.ctypes.data_as(_D) for x in self.outs])
+        self.iw = (ctypes.c_longlong * max(sz[2].value, 1))()
+        self.w = (ctypes.c_double * max(sz[3].value, 1))()
+        self.names_in = [S.name_in(i) for i in range(self.n_in)]
+        self.names_out = [S.name_out(i) for i in range(self.n_out)]
+        self.harness = harness
+        self.fn = ctypes.cast(self.lib.peer, ctypes.c_void_p)
+        self.ns = (ctypes.c_longlong * 2)()
+        if hasattr(self.lib, "peer_checkout"):
+            self.lib.peer_checkout()
+
+    def __call__(self, **kw):
+        for i, n in enumerate(self.names_in):
+            if n in kw:
+                self.ins[i][:] = np.asarray(kw[n], float).ravel()
+        s = self.harness.bench_casadi(self.fn, self.arg, self.res, self.iw, self.w, self.ns)
+        return s, {n: self.outs[i].copy() for i, n in enumerate(self.names_out)}, self.ns[0]
+
+
+def _stats(ns):
+    a = np.asarray(ns, float) / 1e3
+    return np.median(a), np.percentile(a, 99), a.max()
+
+
+def _flight(cfg, steps, control, f_true):
+    """100 Hz closed loop on the NumPy model; control(x, t) -> u."""
+    x = np.zeros(9)
+    for i in range(steps):
+        u = control(x, i * 0.01)
+        x = reference.rk4(cfg, x, u, f_true, 0.01, 1)
+    return x
+
+
+def run(args) -> int:
+    cfg = load_config(args.config)
+    if args.N is not None and args.N != cfg.tracker.N:
+        cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, N=int(args.N)))
+    steps = int(args.steps)
+    if steps < 1:
+        raise ValueError("--steps must be >= 1")
+    N, dt, p = cfg.tracker.N, cfg.tracker.dt, cfg.prefix
+    f_true = np.array([0.3, -0.2, 0.1])
+    hover = np.array([0.0, 0.0, 0.0, cfg.model.g])
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d)
+        codegen.generate(cfg, folder)
+        codegen.compile_library(folder)
+        L = Library(folder)
+        H = _harness(folder, p)
+        step_fn = getattr(H, f"{p}_bench_step")
+        split_fn = getattr(H, f"{p}_bench_split")
+        H.bench_casadi = getattr(H, f"{p}_bench_casadi")
+        for f in (step_fn, split_fn, H.bench_casadi):
+            f.restype = ctypes.c_int
+        ns = (ctypes.c_longlong * 2)()
+        rec = {"step": [], "prep": [], "fb": [], "status": []}
+
+        def tracker_control(split):
+            t = Tracker(L)
+            t.set_disturbance(f_true)
+            u0 = np.zeros(4)
+
+            def control(x, time):
+                for k in range(N + 1):
+                    t.set_reference(k, reference_at(time + k * dt), hover if k < N else None)
+                xc = np.ascontiguousarray(x)
+                if split:
+                    s = split_fn(t.handle, xc.ctypes.data_as(_D), u0.ctypes.data_as(_D), ns)
+                    rec["prep"].append(ns[0])
+                    rec["fb"].append(ns[1])
+                else:
+                    s = step_fn(t.handle, xc.ctypes.data_as(_D), u0.ctypes.data_as(_D), ns)
+                    rec["step"].append(ns[0])
+                rec["status"].append(s)
+                return u0.copy()
+            return control
+
+        x_end = _flight(cfg, steps, tracker_control(False), f_true)
+        _flight(cfg, steps, tracker_control(True), f_true)
+        # peer: CasADi sqpmethod + qrqp, 1 iteration, generated C
+        cwd = Path.cwd()
+        import os
+        os.chdir(folder)
+        try:
+            S, lbw, ubw, ng = _peer(cfg, folder)
+            peer = _PeerC(S, folder, H)
+        finally:
+            os.chdir(cwd)
+        nw = lbw.size
+        state = {"w": np.concatenate([np.zeros(9 * (N + 1)), np.tile(hover, N)]),
+                 "lam_g": np.zeros(ng), "lam_x": np.zeros(nw)}
+        peer_ns, peer_fail = [], 0
+
+        def peer_control(x, time):
+            nonlocal peer_fail
+            Xr = np.concatenate([reference_at(time + k * dt) for k in range(N + 1)])
+            pv = np.concatenate([x, Xr, np.tile(hover, N), f_true])
+            s, out, t_ns = peer(x0=state["w"], p=pv, lbx=lbw, ubx=ubw, lbg=np.zeros(ng),
+                                ubg=np.zeros(ng), lam_x0=state["lam_x"], lam_g0=state["lam_g"])
+            peer_ns.append(t_ns)
+            w = out["x"]
+            if s != 0 or not np.all(np.isfinite(w)):
+                peer_fail += 1
+                return np.clip(state["w"][9 * (N + 1):9 * (N + 1) + 4], cfg.u_min, cfg.u_max)
+            state.update(w=w, lam_g=out["lam_g"], lam_x=out["lam_x"])
+            return np.clip(w[9 * (N + 1):9 * (N + 1) + 4], cfg.u_min, cfg.u_max)
+
+        x_peer = _flight(cfg, steps, peer_control, f_true)
+        size_out = subprocess.run(["size"] + sorted(str(o) for o in folder.glob(f"{p}_*.o")),
+                                  capture_output=True, text=True, check=True).stdout
+        t_sizeof = Tracker(L).sizeof
+    s_step, s_fb, s_prep, s_peer = (_stats(rec["step"]), _stats(rec["fb"]), _stats(rec["prep"]),
+                                    _stats(peer_ns))
+    n_bad = sum(1 for s in rec["status"] if s != 0)
+    print(f"tavn-gen bench tracker: N = {N}, dt = {dt} s, {steps} closed-loop steps at 100 Hz "
+          f"(NumPy reference model), times in µs measured in C (CLOCK_MONOTONIC)")
+    print(f"{'':34s}{'median':>10s}{'p99':>10s}{'max':>10s}")
+    for name, s in ((f"{p}_tracker_step", s_step), (f"{p}_tracker_preparation", s_prep),
+                    (f"{p}_tracker_feedback", s_fb),
+                    ("CasADi sqpmethod+qrqp (1 it, C)", s_peer)):
+        print(f"{name:34s}{s[0]:10.1f}{s[1]:10.1f}{s[2]:10.1f}")
+    print(f"ratio peer / step (median): {s_peer[0] / s_step[0]:.1f}x; "
+          f"peer / feedback: {s_peer[0] / s_fb[0]:.1f}x")
+    print(f"tracker non-zero statuses: {n_bad} of {2 * steps}; peer failures: {peer_fail}")
+    print(f"final position error: tracker {np.linalg.norm(x_end[:3] - reference_at(steps * 0.01)[:3]):.3f} m, "
+          f"peer {np.linalg.norm(x_peer[:3] - reference_at(steps * 0.01)[:3]):.3f} m")
+    print(f"sizeof({p}_tracker) = {t_sizeof} bytes")
+    print("object code (size):")
+    for line in size_out.splitlines():
+        print("  " + line.replace(str(folder) + "/", ""))
+    return 0
