@@ -1,5 +1,7 @@
 """tavn-gen: code-generating controller toolkit for target-aware visual navigation."""
-from .config import Config, ConfigError, load_config
-
 __version__ = "0.1.0"
-__all__ = ["Config", "ConfigError", "load_config", "__version__"]
+
+from .binding import Planner, Tracker  # noqa: E402
+from .config import Config, ConfigError, load_config  # noqa: E402
+
+__all__ = ["Config", "ConfigError", "Planner", "Tracker", "load_config", "__version__"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,10 @@ ERR_NONFINITE_INPUT = -3
 ERR_NOT_INITIALIZED = -4
 ERR_ARGUMENT = -5
 ERR_INPUT_RANGE = -6
+ERR_TARGET_BEHIND = -7
+PLANNER_TARGET_LOST = 6
+PLANNER_LINESEARCH = 7
+PLANNER_MAX_ITER = 8
 
 _D = ctypes.POINTER(ctypes.c_double)
 _NULL = ctypes.cast(None, _D)
@@ -310,3 +315,85 @@ class ModelFunction:
             raise RuntimeError(f"{self.spec['name']} returned {s}")
         return [o.reshape((r, c), order="F") if c > 1 else o
                 for o, (_, r, c) in zip(outs, self.spec["outputs"])]
+
+
+@dataclass(frozen=True)
+class PlannerSolution:
+    """One solve of the generated planner; ``x``/``u`` hold the PBVS fallback on failure."""
+    status: int
+    message: str
+    x: np.ndarray
+    u: np.ndarray
+    iterations: int
+    kkt: float
+    objective: float
+    defect: float
+    qp_iterations: int
+
+    @property
+    def success(self) -> bool:
+        return self.status == OK
+
+
+class Planner:
+    """The generated OVS planner (SQP, Gauss-Newton then exact Hessian, Riccati QPs)."""
+
+    def __init__(self, lib):
+        self.L = _lib(lib)
+        L, p = self.L, self.L.prefix
+        self.nx, self.nu = L.nx, L.nu
+        self.N = int(L.manifest["planner"]["N"])
+        size = L.fn("planner_sizeof")()
+        self.sizeof = size
+        self._buf = (ctypes.c_double * (size // 8 + 1))()
+        self._p = ctypes.cast(self._buf, ctypes.c_void_p)
+        vp, ip, dp = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        sig = {"init": [vp], "reset": [vp], "solve": [vp, _D, _D, _D, dp],
+               "get_solution": [vp, ip, _D, _D], "set_guess": [vp, ip, _D, _D],
+               "stats": [vp, ctypes.POINTER(ip), _D, _D, _D, ctypes.POINTER(ip)]}
+        self._f = {}
+        for name, args in sig.items():
+            f = getattr(L.lib, f"{p}_planner_{name}")
+            f.argtypes = args
+            f.restype = ctypes.c_int
+            self._f[name] = f
+        self.L.check("planner_init", self._f["init"](self._p))
+
+    def reset(self):
+        """Drop the warm start: the next solve starts from the PBVS interpolation."""
+        self.L.check("planner_reset", self._f["reset"](self._p))
+
+    def set_guess(self, X, U):
+        """Initial guess for the next solve: X (N+1, nx), U (N, nu)."""
+        X = np.asarray(X, float)
+        U = np.asarray(U, float)
+        for k in range(self.N + 1):
+            xa = _vec(X[k], self.nx, "X[k]")
+            ua = _vec(U[k], self.nu, "U[k]") if k < self.N else None
+            self.L.check("planner_set_guess", self._f["set_guess"](
+                self._p, k, _ptr(xa), _NULL if ua is None else _ptr(ua)))
+
+    def solve(self, x0, x_goal, target_w, t_f: float) -> PlannerSolution:
+        """Solve eq. 4; solve outcomes come back in ``status``, API errors raise."""
+        x0 = _vec(x0, self.nx, "x0")
+        xg = _vec(x_goal, self.nx, "x_goal")
+        tw = _vec(target_w, 3, "target_w")
+        s = self._f["solve"](self._p, _ptr(x0), _ptr(xg), _ptr(tw), float(t_f))
+        X = np.empty((self.N + 1, self.nx))
+        U = np.empty((self.N, self.nu))
+        x = np.empty(self.nx)
+        u = np.empty(self.nu)
+        for k in range(self.N + 1):
+            self._f["get_solution"](self._p, k, _ptr(x), _ptr(u) if k < self.N else _NULL)
+            X[k] = x
+            if k < self.N:
+                U[k] = u
+        it, qpi = ctypes.c_int(), ctypes.c_int()
+        kkt, obj, dfc = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()
+        self._f["stats"](self._p, ctypes.byref(it), ctypes.byref(kkt), ctypes.byref(obj),
+                         ctypes.byref(dfc), ctypes.byref(qpi))
+        sol = PlannerSolution(int(s), self.L.status_string(s), X, U, it.value, kkt.value,
+                              obj.value, dfc.value, qpi.value)
+        if s < 0:
+            raise TrackerError("planner_solve", s, sol.message, sol)
+        return sol

@@ -26,9 +26,12 @@ from .config import CONTROL_ORDER, NU, NX, STATE_ORDER, Config
 TEMPLATES = (
     ("tavn_config.h.j2", "tavn_config.h"),
     ("tavn_tracker_params.h.j2", "tavn_tracker_params.h"),
+    ("tavn_planner_params.h.j2", "tavn_planner_params.h"),
     ("Makefile.j2", "Makefile"),
     ("README.md.j2", "README.md"),
 )
+
+PLANNER_TF_MAX = 1000.0   # s: the largest final time the planner accepts
 
 _PRAGMA = ("/* tavn-gen: CasADi leaves some parameters unused. */\n"
            "#if defined(__GNUC__)\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n#endif\n")
@@ -63,6 +66,8 @@ def model_functions(cfg: Config) -> list:
     return [
         _dense(model.stage_sensitivities(cfg, t.rk4_substeps, t.dt), f"{p}_tracker_stage"),
         _dense(model.stage_sensitivities(cfg, cfg.planner.rk4_substeps), f"{p}_planner_stage"),
+        _dense(model.discrete_step(cfg, cfg.planner.rk4_substeps), f"{p}_planner_step"),
+        _dense(model.planner_lagrangian_hessian(cfg, cfg.planner.rk4_substeps), f"{p}_planner_hessian"),
         _dense(model.dynamics(cfg), f"{p}_dynamics"),
         _dense(model.image_residual(cfg), f"{p}_image_residual"),
     ]
@@ -96,7 +101,7 @@ def _floats(v) -> str:
 
 
 def manifest(cfg: Config, files: list) -> dict:
-    t, m, c = cfg.tracker, cfg.model, cfg.camera
+    t, m, c, pl = cfg.tracker, cfg.model, cfg.camera, cfg.planner
     return {
         "prefix": cfg.prefix,
         "name": cfg.name,
@@ -117,6 +122,14 @@ def manifest(cfg: Config, files: list) -> dict:
                     "u_max": list(cfg.limits.u_max), "qp_max_iter": t.qp_max_iter,
                     "qp_method": "riccati_primal_dual_active_set",
                     "cost": "sum_k<N |x_k-x_ref_k|^2_Q + |u_k-u_ref_k|^2_R + |x_N-x_ref_N|^2_P"},
+        "planner": {"N": pl.N, "rk4_substeps": pl.rk4_substeps, "Q": list(pl.Q), "R": list(pl.R),
+                    "H": [float(v) for v in cfg.H.diagonal()], "u_ref": list(pl.u_ref),
+                    "u_min": list(cfg.limits.u_min), "u_max": list(cfg.limits.u_max),
+                    "pixel_target": list(pl.pixel_target), "max_iter": pl.max_iter,
+                    "qp_max_iter": pl.qp_max_iter, "tol": pl.tol, "t_f_max": PLANNER_TF_MAX,
+                    "method": "sqp_gauss_newton_then_exact_hessian_l1_merit_line_search",
+                    "cost": "sum_k<N 1/2|x_k-x_N|^2_Q + 1/2|u_k-u_ref|^2_R + 1/2 e(x_k)'H e(x_k),"
+                            " x_N = x_goal"},
         "functions": [{"name": f.name(),
                        "inputs": [[f.name_in(i), f.size1_in(i) * f.size2_in(i)]
                                   for i in range(f.n_in())],
@@ -145,6 +158,10 @@ def render(cfg: Config) -> dict:
         "u_min": _floats(cfg.limits.u_min), "u_max": _floats(cfg.limits.u_max),
         "Q": _floats(cfg.tracker.Q), "R": _floats(cfg.tracker.R), "P": _floats(cfg.tracker.P),
         "g": repr(float(cfg.model.g)), "dt": repr(float(cfg.tracker.dt)),
+        "pl": cfg.planner, "pl_Q": _floats(cfg.planner.Q), "pl_R": _floats(cfg.planner.R),
+        "pl_u_ref": _floats(cfg.planner.u_ref), "pl_pixel": _floats(cfg.planner.pixel_target),
+        "pl_tol": repr(float(cfg.planner.tol)), "pl_tf_max": repr(PLANNER_TF_MAX),
+        "p_cb": _floats(cfg.camera.p_cb), "R_bc": _floats(v for row in cfg.camera.R_bc for v in row),
         "sources": sorted(n for n in names if n.endswith(".c")),
         "headers": sorted(n for n in names if n.endswith(".h")),
         "state_order": STATE_ORDER, "control_order": CONTROL_ORDER,

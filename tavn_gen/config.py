@@ -98,6 +98,7 @@ class PlannerConfig:
     u_ref: tuple = _f(-1e3, 1e3, length=NU)
     pixel_target: tuple = _f(-1e6, 1e6, length=2)
     max_iter: int = _f(1, 10000)
+    qp_max_iter: int = _f(1, 10000)
     tol: float = _f(0.0, 1.0, lo_open=True)
     H: typing.Optional[tuple] = _opt(None, lo=0.0, hi=1e6, length=2,
                                      doc="explicit diag(H); derived from h_x if absent")

@@ -126,3 +126,23 @@ def image_residual(cfg: Config) -> ca.Function:
     r = sqrtH * (projection_expr(cfg, x, P) - pi)
     return ca.Function("image_residual", [x, P, pi], [r, ca.jacobian(r, x)],
                        ["x", "P_world", "p_i"], ["r", "J"])
+
+
+def planner_lagrangian_hessian(cfg: Config, substeps: int) -> ca.Function:
+    """(x, u, f_ext, h, λ, P, p_i) -> ∇² of λᵀRK4(x, u) + ½|r(x)|², blocks xx, ux, uu.
+
+    The exact Hessian of one stage of the planner's Lagrangian (multiplier λ of the
+    next node's continuity constraint), for the Newton phase of its SQP.
+    """
+    x, u, f = symbols()
+    h = ca.SX.sym("h")
+    lam = ca.SX.sym("lam", NX)
+    P = ca.SX.sym("P_world", 3)
+    pi = ca.SX.sym("p_i", 2)
+    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
+    r = sqrtH * (projection_expr(cfg, x, P) - pi)
+    L = ca.dot(lam, rk4_expr(cfg, x, u, f, h, substeps)) + 0.5 * ca.sumsqr(r)
+    Hz = ca.hessian(L, ca.vertcat(x, u))[0]
+    return ca.Function("planner_hessian", [x, u, f, h, lam, P, pi],
+                       [Hz[:NX, :NX], Hz[NX:, :NX], Hz[NX:, NX:]],
+                       ["x", "u", "f_ext", "h", "lam", "P_world", "p_i"], ["Hxx", "Hux", "Huu"])

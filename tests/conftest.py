@@ -23,3 +23,14 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "compiler" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def neo_build(tmp_path_factory):
+    """The default config generated and compiled once per session (shared with test_qp)."""
+    from tavn_gen import codegen
+    out = tmp_path_factory.getbasetemp() / "tavn_neo_build"
+    if not (out / "libtavn.so").is_file():
+        codegen.generate(load_config("neo"), out)
+        codegen.compile_library(out)
+    return out

@@ -120,7 +120,7 @@ static int backward_stage(tavn_qp_stage *s, const tavn_qp_stage *n, int terminal
     }
     for (j = 0; j < NX; ++j)
         for (a = 0; a < NU; ++a) {
-            double v = 0.0;
+            double v = s->S[a + NU * j];
             for (l = 0; l < NX; ++l) v += B[l + NX * a] * PA[l + NX * j];
             S[a + NU * j] = v;
         }
@@ -334,6 +334,7 @@ static void duals(tavn_qp *qp, tavn_qp_stage *st)
         for (a = 0; a < NU; ++a) {
             double v = c->r[a];
             for (l = 0; l < NU; ++l) v += c->R[a + NU * l] * c->du[l];
+            for (l = 0; l < NX; ++l) v += c->S[a + NU * l] * c->dx[l];
             for (l = 0; l < NX; ++l) v += c->B[l + NX * a] * st[k + 1].lam[l];
             c->g[a] = v;
         }
@@ -430,6 +431,7 @@ double tavn_qp_objective(const tavn_qp *qp, const tavn_qp_stage *st)
             for (i = 0; i < NU; ++i) {
                 double v = 0.0;
                 for (l = 0; l < NU; ++l) v += c->R[i + NU * l] * c->du[l];
+                for (l = 0; l < NX; ++l) v += c->S[i + NU * l] * c->dx[l];
                 J += c->du[i] * (0.5 * v + c->r[i]);
             }
     }
@@ -445,14 +447,17 @@ static void gradient(tavn_qp *qp, tavn_qp_stage *st)
         for (i = 0; i < NX; ++i) {
             double v = c->q[i];
             for (l = 0; l < NX; ++l) v += c->Q[i + NX * l] * c->dx[l];
-            if (k < N)
+            if (k < N) {
                 for (l = 0; l < NX; ++l) v += c->A[l + NX * i] * st[k + 1].lam[l];
+                for (l = 0; l < NU; ++l) v += c->S[l + NU * i] * c->du[l];
+            }
             c->lam[i] = v;
         }
         if (k < N)
             for (a = 0; a < NU; ++a) {
                 double v = c->r[a];
                 for (l = 0; l < NU; ++l) v += c->R[a + NU * l] * c->du[l];
+                for (l = 0; l < NX; ++l) v += c->S[a + NU * l] * c->dx[l];
                 for (l = 0; l < NX; ++l) v += c->B[l + NX * a] * st[k + 1].lam[l];
                 c->g[a] = v;
             }

@@ -1,6 +1,7 @@
 /* Riccati-based primal-dual active-set solver for the box-constrained LQ problem
  *
- *   min  sum_{k<N} ½dx_kᵀQ_k dx_k + q_kᵀdx_k + ½du_kᵀR_k du_k + r_kᵀdu_k + ½dx_NᵀQ_N dx_N + q_Nᵀdx_N
+ *   min  sum_{k<N} ½dx_kᵀQ_k dx_k + q_kᵀdx_k + ½du_kᵀR_k du_k + du_kᵀS_k dx_k + r_kᵀdu_k
+ *        + ½dx_NᵀQ_N dx_N + q_Nᵀdx_N
  *   s.t. dx_0 given, dx_{k+1} = A_k dx_k + B_k du_k + b_k, lb_k <= du_k <= ub_k,
  *        optionally dx_N = c (terminal equality).
  *
@@ -32,6 +33,7 @@ typedef struct tavn_qp_stage {
     double b[TAVN_NX];
     double Q[TAVN_NX * TAVN_NX];
     double R[TAVN_NU * TAVN_NU];
+    double S[TAVN_NU * TAVN_NX]; /* cross term (zero unless set, e.g. exact Hessians) */
     double q[TAVN_NX];
     double r[TAVN_NU];
     double lb[TAVN_NU];

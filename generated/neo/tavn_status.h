@@ -10,6 +10,9 @@
 #define TAVN_QP_TERMINAL_SINGULAR 3 /* terminal constraint unreachable with the free controls */
 #define TAVN_NONFINITE_RESULT 4   /* a computed quantity was NaN or Inf */
 #define TAVN_MODEL_ERROR 5        /* a generated model function reported an error */
+#define TAVN_PLANNER_TARGET_LOST 6 /* planner: the initial guess puts the target behind the camera */
+#define TAVN_PLANNER_LINESEARCH 7 /* planner: no step decreases the merit function */
+#define TAVN_PLANNER_MAX_ITER_REACHED 8 /* planner: SQP iteration limit */
 /* API errors */
 #define TAVN_ERR_NULL (-1)        /* NULL pointer argument */
 #define TAVN_ERR_RANGE (-2)       /* stage index out of range */
@@ -17,6 +20,7 @@
 #define TAVN_ERR_NOT_INITIALIZED (-4) /* struct not initialised by its _init function */
 #define TAVN_ERR_ARGUMENT (-5)    /* invalid argument (size, option) */
 #define TAVN_ERR_INPUT_RANGE (-6) /* input magnitude beyond TAVN_INPUT_MAX */
+#define TAVN_ERR_TARGET_BEHIND (-7) /* planner: target behind the camera at the start or goal */
 
 #define TAVN_INPUT_MAX 1e6
 

@@ -43,7 +43,7 @@ tracker:
   Q: [80.0, 80.0, 120.0, 10.0, 10.0, 20.0, 80.0, 80.0, 100.0]
   R: [50.0, 50.0, 10.0, 1.0]
   P: [160.0, 160.0, 240.0, 20.0, 20.0, 40.0, 160.0, 160.0, 200.0]
-  qp_max_iter: 20
+  qp_max_iter: 60   # PDAS iterations per QP; the PBVS start needs up to ~40 on one tick
 
 # Optimal visual-servoing planner (paper eq. 4).
 # Weights tuned on paper-sim (all four t_f): h_x = 0.03 keeps the tag within ~10-50 px
@@ -60,6 +60,7 @@ planner:
   u_ref: [0.0, 0.0, 0.0, 9.81]
   pixel_target: [376.0, 240.0]   # p_i of eq. 4.d: the principal point (d_T^C on the optical axis)
   max_iter: 50
+  qp_max_iter: 50
   tol: 1.0e-8
 
 # Reference plant (DESIGN §5, RotorS neo11.xacro and mav_control_rw attitude PID).

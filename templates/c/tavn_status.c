@@ -9,11 +9,15 @@ const char *tavn_status_string(int status)
     case TAVN_QP_TERMINAL_SINGULAR: return "QP terminal constraint not reachable with the free controls";
     case TAVN_NONFINITE_RESULT: return "non-finite value in the solution";
     case TAVN_MODEL_ERROR: return "model function evaluation failed";
+    case TAVN_PLANNER_TARGET_LOST: return "planner: the initial guess loses the target (behind the camera)";
+    case TAVN_PLANNER_LINESEARCH: return "planner: line search failed (no decrease of the merit function)";
+    case TAVN_PLANNER_MAX_ITER_REACHED: return "planner: SQP iteration limit reached (PBVS fallback stored)";
     case TAVN_ERR_NULL: return "NULL pointer argument";
     case TAVN_ERR_RANGE: return "stage index out of range";
     case TAVN_ERR_NONFINITE_INPUT: return "non-finite (NaN or Inf) input";
     case TAVN_ERR_NOT_INITIALIZED: return "solver struct not initialised";
     case TAVN_ERR_ARGUMENT: return "invalid argument";
+    case TAVN_ERR_TARGET_BEHIND: return "target behind the camera at the start or the goal";
     case TAVN_ERR_INPUT_RANGE: return "input out of range (magnitude above TAVN_INPUT_MAX)";
     default: return "unknown status";
     }

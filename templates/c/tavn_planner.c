@@ -1,0 +1,486 @@
+#include "tavn_planner.h"
+
+#include <math.h>
+#include <string.h>
+
+#include "tavn_model.h"
+#include "tavn_planner_params.h"
+#include "tavn_util.h"
+
+#define NX TAVN_NX
+#define NU TAVN_NU
+#define N TAVN_PLANNER_N
+#define MAGIC 0x74706c6e
+#define DEPTH_MIN 0.05      /* m: the target must stay this far in front of the camera */
+#define ARMIJO 1e-4
+#define MAX_BACKTRACK 30
+#define NEWTON_SWITCH 1e-1
+#define FEAS_TOL 1e-10      /* max |dynamics defect| and |x_N - x_goal| at convergence */
+#define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
+
+int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
+
+static int valid(const tavn_planner *p)
+{
+    if (!p) return TAVN_ERR_NULL;
+    if (p->magic != MAGIC) return TAVN_ERR_NOT_INITIALIZED;
+    return TAVN_OK;
+}
+
+int tavn_planner_init(tavn_planner *p)
+{
+    int k, i;
+    if (!p) return TAVN_ERR_NULL;
+    memset(p, 0, sizeof *p);
+    tavn_qp_setup(&p->qp, N, TAVN_PLANNER_QP_MAX_ITER);
+    for (k = 0; k < N; ++k)
+        for (i = 0; i < NU; ++i) p->u[k][i] = tavn_clampd(tavn_planner_u_ref[i],
+                                                         tavn_planner_u_min[i], tavn_planner_u_max[i]);
+    p->magic = MAGIC;
+    return TAVN_OK;
+}
+
+int tavn_planner_reset(tavn_planner *p)
+{
+    int s = valid(p), k, i;
+    if (s) return s;
+    p->warm = 0;
+    for (k = 0; k < N; ++k)
+        for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
+    return TAVN_OK;
+}
+
+int tavn_planner_set_guess(tavn_planner *p, int k, const double *x, const double *u)
+{
+    int s = valid(p), i;
+    if (s) return s;
+    if (k < 0 || k > N) return TAVN_ERR_RANGE;
+    if (x && (s = tavn_check_input(x, NX)) != 0) return s;
+    if (u && k < N && (s = tavn_check_input(u, NU)) != 0) return s;
+    if (x)
+        for (i = 0; i < NX; ++i) p->x[k][i] = x[i];
+    if (u && k < N)
+        for (i = 0; i < NU; ++i)
+            p->u[k][i] = tavn_clampd(u[i], tavn_planner_u_min[i], tavn_planner_u_max[i]);
+    p->warm = 1;
+    return TAVN_OK;
+}
+
+/* Depth of the target in the camera optical frame for the vehicle in state x. */
+static double depth(const double *x, const double *P)
+{
+    double cr = cos(x[3]), sr = sin(x[3]), cp = cos(x[4]), sp = sin(x[4]);
+    double cy = cos(x[5]), sy = sin(x[5]);
+    double d0 = P[0] - x[0], d1 = P[1] - x[1], d2 = P[2] - x[2], b[3];
+    /* b = Rᵀ (P - p) - p_cb with R = Rz(yaw) Ry(pitch) Rx(roll) */
+    b[0] = cy * cp * d0 + sy * cp * d1 - sp * d2 - tavn_planner_p_cb[0];
+    b[1] = (cy * sp * sr - sy * cr) * d0 + (sy * sp * sr + cy * cr) * d1 + cp * sr * d2
+           - tavn_planner_p_cb[1];
+    b[2] = (cy * sp * cr + sy * sr) * d0 + (sy * sp * cr - cy * sr) * d1 + cp * cr * d2
+           - tavn_planner_p_cb[2];
+    /* optical z axis is the third column of R_bc (row-major storage) */
+    return tavn_planner_R_bc[2] * b[0] + tavn_planner_R_bc[5] * b[1] + tavn_planner_R_bc[8] * b[2];
+}
+
+static int eval_stage(const double *x, const double *u, double h, double *xn, double *A, double *B)
+{
+    static const double zero3[3] = {0.0, 0.0, 0.0};
+    const casadi_real *arg[tavn_planner_stage_SZ_ARG + 1];
+    casadi_real *res[tavn_planner_stage_SZ_RES + 1];
+    casadi_int iw[tavn_planner_stage_SZ_IW + 1];
+    casadi_real w[tavn_planner_stage_SZ_W + 1];
+    arg[0] = x;
+    arg[1] = u;
+    arg[2] = zero3;
+    arg[3] = &h;
+    res[0] = xn;
+    res[1] = A;
+    res[2] = B;
+    return tavn_planner_stage(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+}
+
+static int eval_step(const double *x, const double *u, double h, double *xn)
+{
+    static const double zero3[3] = {0.0, 0.0, 0.0};
+    const casadi_real *arg[tavn_planner_step_SZ_ARG + 1];
+    casadi_real *res[tavn_planner_step_SZ_RES + 1];
+    casadi_int iw[tavn_planner_step_SZ_IW + 1];
+    casadi_real w[tavn_planner_step_SZ_W + 1];
+    arg[0] = x;
+    arg[1] = u;
+    arg[2] = zero3;
+    arg[3] = &h;
+    res[0] = xn;
+    return tavn_planner_step(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+}
+
+/* ∇² of λᵀRK4(x, u) + ½|r(x)|² (exact-Hessian SQP phase). */
+static int eval_hessian(const double *x, const double *u, double h, const double *lam,
+                        const double *P, double *Hxx, double *Hux, double *Huu)
+{
+    static const double zero3[3] = {0.0, 0.0, 0.0};
+    const casadi_real *arg[tavn_planner_hessian_SZ_ARG + 1];
+    casadi_real *res[tavn_planner_hessian_SZ_RES + 1];
+    casadi_int iw[tavn_planner_hessian_SZ_IW + 1];
+    casadi_real w[tavn_planner_hessian_SZ_W + 1];
+    arg[0] = x;
+    arg[1] = u;
+    arg[2] = zero3;
+    arg[3] = &h;
+    arg[4] = lam;
+    arg[5] = P;
+    arg[6] = tavn_planner_pixel_target;
+    res[0] = Hxx;
+    res[1] = Hux;
+    res[2] = Huu;
+    return tavn_planner_hessian(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+}
+
+/* r = H^½ (π(x, P) − p_i) and, when J is not NULL, ∂r/∂x (2 x NX, column-major). */
+static int eval_residual(const double *x, const double *P, double *r, double *J)
+{
+    const casadi_real *arg[tavn_image_residual_SZ_ARG + 1];
+    casadi_real *res[tavn_image_residual_SZ_RES + 1];
+    casadi_int iw[tavn_image_residual_SZ_IW + 1];
+    casadi_real w[tavn_image_residual_SZ_W + 1];
+    arg[0] = x;
+    arg[1] = P;
+    arg[2] = tavn_planner_pixel_target;
+    res[0] = r;
+    res[1] = J;
+    return tavn_image_residual(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+}
+
+/* The PBVS interpolation from x0 to the goal: the fallback and the cold start. */
+static void interpolate(tavn_planner *p, const double *x0, double t_f)
+{
+    int k, i;
+    double s, u[NU];
+    for (k = 0; k <= N; ++k) {
+        s = (double)k / N;
+        for (i = 0; i < NX; ++i) p->x[k][i] = x0[i] + s * (p->x_goal[i] - x0[i]);
+        p->x[k][3] = p->x[k][4] = 0.0;
+        for (i = 0; i < 3; ++i)
+            p->x[k][6 + i] = k < N ? (p->x_goal[i] - x0[i]) / t_f : 0.0;
+    }
+    for (i = 0; i < NX; ++i) {
+        p->x[0][i] = x0[i];
+        p->x[N][i] = p->x_goal[i];
+    }
+    u[0] = u[1] = 0.0;
+    u[2] = (p->x_goal[5] - x0[5]) / t_f;
+    u[3] = tavn_planner_g;
+    for (k = 0; k < N; ++k)
+        for (i = 0; i < NU; ++i)
+            p->u[k][i] = tavn_clampd(u[i], tavn_planner_u_min[i], tavn_planner_u_max[i]);
+}
+
+/* Objective of eq. 4 at (X, U); +Inf when the target leaves the half-space in front. */
+static double objective(const tavn_planner *p, double (*X)[NX], double (*U)[NU])
+{
+    int k, i;
+    double f = 0.0, e, r[2];
+    for (k = 0; k < N; ++k) {
+        if (depth(X[k], p->target) < DEPTH_MIN) return HUGE_VAL;
+        for (i = 0; i < NX; ++i) {
+            e = X[k][i] - p->x_goal[i];
+            f += 0.5 * tavn_planner_Q[i] * e * e;
+        }
+        for (i = 0; i < NU; ++i) {
+            e = U[k][i] - tavn_planner_u_ref[i];
+            f += 0.5 * tavn_planner_R[i] * e * e;
+        }
+        if (eval_residual(X[k], p->target, r, 0)) return HUGE_VAL;
+        f += 0.5 * (r[0] * r[0] + r[1] * r[1]);
+    }
+    return tavn_finite(f) ? f : HUGE_VAL;
+}
+
+/* l1 norm of the dynamics defects of (X, U); the RK4 ends go to F. */
+static double defects(const tavn_planner *p, double (*X)[NX], double (*U)[NU], double (*F)[NX],
+                      double *dmax)
+{
+    int k, i;
+    double s = 0.0, d;
+    *dmax = 0.0;
+    for (k = 0; k < N; ++k) {
+        if (eval_step(X[k], U[k], p->h, F[k])) return HUGE_VAL;
+        for (i = 0; i < NX; ++i) {
+            d = fabs(F[k][i] - X[k + 1][i]);
+            s += d;
+            if (d > *dmax) *dmax = d;
+        }
+    }
+    return tavn_finite(s) ? s : HUGE_VAL;
+}
+
+/* l1 norm and max of x_N - x_goal. */
+static double terminal_gap(const tavn_planner *p, const double *xN, double *gmax)
+{
+    int i;
+    double s = 0.0, d;
+    *gmax = 0.0;
+    for (i = 0; i < NX; ++i) {
+        d = fabs(xN[i] - p->x_goal[i]);
+        s += d;
+        if (d > *gmax) *gmax = d;
+    }
+    return s;
+}
+
+/* Build the Gauss-Newton QP at the iterate; returns the KKT residual estimate inputs. */
+static int linearize(tavn_planner *p, int newton)
+{
+    int k, i, j, s;
+    double r[2], J[2 * NX], Hxx[NX * NX], Hux[NU * NX], Huu[NU * NU];
+    for (k = 0; k <= N; ++k) {
+        tavn_qp_stage *c = &p->st[k];
+        memset(c->Q, 0, sizeof c->Q);
+        memset(c->q, 0, sizeof c->q);
+        if (k == N) break;
+        if ((s = eval_stage(p->x[k], p->u[k], p->h, p->fx[k], c->A, c->B)) != 0) return s;
+        for (i = 0; i < NX; ++i) c->b[i] = p->fx[k][i] - p->x[k + 1][i];
+        memset(c->R, 0, sizeof c->R);
+        memset(c->S, 0, sizeof c->S);
+        if (newton) {
+            /* exact Hessian of the Lagrangian with the last QP's multipliers lam_{k+1} */
+            if ((s = eval_hessian(p->x[k], p->u[k], p->h, p->lam[k + 1], p->target, Hxx, Hux, Huu)) != 0)
+                return s;
+            for (i = 0; i < NU * NU; ++i) c->R[i] = Huu[i];
+            for (i = 0; i < NU * NX; ++i) c->S[i] = k > 0 ? Hux[i] : 0.0;
+        }
+        for (i = 0; i < NU; ++i) {
+            c->R[i + NU * i] += tavn_planner_R[i];
+            c->r[i] = tavn_planner_R[i] * (p->u[k][i] - tavn_planner_u_ref[i]);
+            c->lb[i] = tavn_planner_u_min[i] - p->u[k][i];
+            c->ub[i] = tavn_planner_u_max[i] - p->u[k][i];
+            if (c->lb[i] > 0.0) c->lb[i] = 0.0;
+            if (c->ub[i] < 0.0) c->ub[i] = 0.0;
+        }
+        for (i = 0; i < NX; ++i) {
+            c->Q[i + NX * i] = tavn_planner_Q[i];
+            c->q[i] = tavn_planner_Q[i] * (p->x[k][i] - p->x_goal[i]);
+        }
+        if (k == 0) continue;   /* x_0 is fixed: its image term is a constant */
+        if ((s = eval_residual(p->x[k], p->target, r, J)) != 0) return s;
+        for (j = 0; j < NX; ++j) {
+            c->q[j] += J[2 * j] * r[0] + J[2 * j + 1] * r[1];
+            for (i = 0; i < NX; ++i)
+                c->Q[i + NX * j] += newton ? Hxx[i + NX * j]
+                                           : J[2 * i] * J[2 * j] + J[2 * i + 1] * J[2 * j + 1];
+        }
+        if (!tavn_finite_vec(c->A, NX * NX) || !tavn_finite_vec(c->B, NX * NU)
+            || !tavn_finite_vec(c->Q, NX * NX) || !tavn_finite_vec(c->q, NX))
+            return TAVN_NONFINITE_RESULT;
+    }
+    return TAVN_OK;
+}
+
+/* Terminal cost ½ rho |dx_N - c|²: the elastic penalty without the terminal constraint;
+ * with it, a regularisation that leaves the solution unchanged but keeps the Riccati
+ * tail convex when exact Hessians make the stage blocks indefinite. */
+static void terminal_weight(tavn_planner *p, const double *c, double rho)
+{
+    int i;
+    memset(p->st[N].Q, 0, sizeof p->st[N].Q);
+    for (i = 0; i < NX; ++i) {
+        p->st[N].Q[i + NX * i] = rho;
+        p->st[N].q[i] = -rho * c[i];
+    }
+}
+
+/* ||H Δw||∞ over the free components: the stationarity residual of the NLP at the
+ * iterate with the QP's multipliers (exact for the Gauss-Newton Lagrangian). */
+static double stationarity(const tavn_planner *p)
+{
+    int k, i, j;
+    double m = 0.0, v;
+    for (k = 1; k < N; ++k)
+        for (i = 0; i < NX; ++i) {
+            v = 0.0;
+            for (j = 0; j < NX; ++j) v += p->st[k].Q[i + NX * j] * p->st[k].dx[j];
+            for (j = 0; j < NU; ++j) v += p->st[k].S[j + NU * i] * p->st[k].du[j];
+            if (fabs(v) > m) m = fabs(v);
+        }
+    for (k = 0; k < N; ++k)
+        for (i = 0; i < NU; ++i) {
+            if (p->st[k].act[i]) continue;
+            v = 0.0;
+            for (j = 0; j < NU; ++j) v += p->st[k].R[i + NU * j] * p->st[k].du[j];
+            for (j = 0; j < NX; ++j) v += p->st[k].S[i + NU * j] * p->st[k].dx[j];
+            if (fabs(v) > m) m = fabs(v);
+        }
+    return m;
+}
+
+static int fail(tavn_planner *p, const double *x0, double t_f, int status)
+{
+    interpolate(p, x0, t_f);
+    p->warm = 0;
+    return (p->status = status);
+}
+
+int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
+                       const double *target_w, double t_f)
+{
+    static const double zero[NX] = {0};
+    int s = valid(p), k, i, it, ls, newton = 0;
+    double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
+    if (s) return s;
+    p->iter = p->qp_iter = 0;
+    if (!x0 || !x_goal || !target_w) return (p->status = TAVN_ERR_NULL);
+    if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX))
+        || (s = tavn_check_input(target_w, 3)))
+        return (p->status = s);
+    if (!tavn_finite(t_f)) return (p->status = TAVN_ERR_NONFINITE_INPUT);
+    if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return (p->status = TAVN_ERR_ARGUMENT);
+    for (i = 0; i < NX; ++i) p->x_goal[i] = x_goal[i];
+    p->x_goal[5] = x0[5] + tavn_wrap(x_goal[5] - x0[5]);
+    for (i = 0; i < 3; ++i) p->target[i] = target_w[i];
+    p->h = t_f / N;
+    if (depth(p->x_goal, target_w) < DEPTH_MIN || depth(x0, target_w) < DEPTH_MIN)
+        return fail(p, x0, t_f, TAVN_ERR_TARGET_BEHIND);
+    if (!p->warm) {
+        interpolate(p, x0, t_f);
+        for (k = 0; k < N; ++k)
+            for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
+    }
+    for (i = 0; i < NX; ++i) {
+        p->x[0][i] = x0[i];
+        p->x[N][i] = p->x_goal[i];
+    }
+    f = objective(p, p->x, p->u);
+    if (f == HUGE_VAL && p->warm) {   /* a warm start that loses the target: start cold */
+        interpolate(p, x0, t_f);
+        f = objective(p, p->x, p->u);
+    }
+    if (f == HUGE_VAL) return fail(p, x0, t_f, TAVN_PLANNER_TARGET_LOST);
+    p->mu = 0.0;
+    for (it = 0; it < TAVN_PLANNER_MAX_ITER; ++it) {
+        if ((s = linearize(p, newton)) != 0) return fail(p, x0, t_f, s);
+        for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
+        tavn_qp_set_terminal(&p->qp, c);
+        terminal_weight(p, c, newton ? ELASTIC_WEIGHT : 0.0);
+        s = tavn_qp_solve(&p->qp, p->st, zero);
+        p->qp_iter += p->qp.iter;
+        if (newton && s != TAVN_OK) {
+            /* the exact Hessian is not positive definite on the reduced space here:
+             * Gauss-Newton again until the iterate is closer */
+            newton = 0;
+            switch_at *= 0.1;
+            if ((s = linearize(p, 0)) != 0) return fail(p, x0, t_f, s);
+            terminal_weight(p, c, 0.0);
+            s = tavn_qp_solve(&p->qp, p->st, zero);
+            p->qp_iter += p->qp.iter;
+        }
+        if (s == TAVN_QP_TERMINAL_SINGULAR) {
+            /* elastic mode: the goal is not reachable from this linearisation with the
+             * free controls; penalise the terminal gap instead and keep iterating */
+            tavn_qp_set_terminal(&p->qp, 0);
+            terminal_weight(p, c, ELASTIC_WEIGHT);
+            s = tavn_qp_solve(&p->qp, p->st, zero);
+            p->qp_iter += p->qp.iter;
+        }
+        if (s && s != TAVN_QP_MAX_ITER) return fail(p, x0, t_f, s);
+        dl1 = 0.0;
+        dmax = 0.0;
+        lam = 0.0;
+        D = 0.0;
+        gmax = 0.0;
+        for (k = 0; k < N; ++k) {
+            for (i = 0; i < NX; ++i) {
+                double b = fabs(p->st[k].b[i]);
+                dl1 += b;
+                if (b > dmax) dmax = b;
+                if (fabs(p->st[k + 1].lam[i]) > lam) lam = fabs(p->st[k + 1].lam[i]);
+                D += p->st[k].q[i] * p->st[k].dx[i];
+                if (k > 0 && fabs(p->st[k].q[i]) > gmax) gmax = fabs(p->st[k].q[i]);
+            }
+            for (i = 0; i < NU; ++i) D += p->st[k].r[i] * p->st[k].du[i];
+        }
+        tl1 = terminal_gap(p, p->x[N], &tmax);
+        dl1 += tl1;
+        if (tmax > dmax) dmax = tmax;
+        for (i = 0; i < NX; ++i)
+            if (p->qp.terminal && fabs(p->qp.nu[i]) > lam) lam = fabs(p->qp.nu[i]);
+        stat = stationarity(p);
+        kkt = stat > dmax ? stat : dmax;
+        p->kkt = kkt;
+        p->defect = dmax;
+        p->objective = f;
+        p->iter = it;
+        if (stat <= TAVN_PLANNER_TOL * (1.0 + gmax) && dmax <= FEAS_TOL && s == TAVN_OK) break;
+        if (p->mu < 1.1 * lam) p->mu = 2.0 * lam;
+        D -= p->mu * dl1;
+        phi0 = f + p->mu * dl1;
+        alpha = 1.0;
+        for (ls = 0; ls < MAX_BACKTRACK; ++ls, alpha *= 0.5) {
+            double ft, dt_l1, dt_max;
+            for (k = 0; k <= N; ++k) {
+                for (i = 0; i < NX; ++i) p->xt[k][i] = p->x[k][i] + alpha * p->st[k].dx[i];
+                if (k < N)
+                    for (i = 0; i < NU; ++i)
+                        p->ut[k][i] = tavn_clampd(p->u[k][i] + alpha * p->st[k].du[i],
+                                                  tavn_planner_u_min[i], tavn_planner_u_max[i]);
+            }
+            for (i = 0; i < NX; ++i) p->xt[0][i] = x0[i];
+            ft = objective(p, p->xt, p->ut);
+            if (ft == HUGE_VAL) continue;
+            dt_l1 = defects(p, p->xt, p->ut, p->fx, &dt_max);
+            if (dt_l1 == HUGE_VAL) continue;
+            dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
+            phi = ft + p->mu * dt_l1;
+            if (phi <= phi0 + ARMIJO * alpha * D || (alpha == 1.0 && phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0)))) {
+                memcpy(p->x, p->xt, sizeof p->x);
+                memcpy(p->u, p->ut, sizeof p->u);
+                for (k = 0; k <= N; ++k)
+                    for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
+                if (kkt <= switch_at * (1.0 + gmax)) newton = 1;
+                f = ft;
+                break;
+            }
+        }
+        if (ls == MAX_BACKTRACK && newton) {
+            newton = 0;
+            switch_at *= 0.1;
+            continue;
+        }
+        if (ls == MAX_BACKTRACK) {
+            p->iter = it + 1;
+            p->objective = f;
+            return fail(p, x0, t_f, TAVN_PLANNER_LINESEARCH);
+        }
+    }
+    p->objective = f;
+    if (it == TAVN_PLANNER_MAX_ITER) {
+        p->iter = it;
+        return fail(p, x0, t_f, TAVN_PLANNER_MAX_ITER_REACHED);
+    }
+    p->warm = 1;
+    return (p->status = TAVN_OK);
+}
+
+int tavn_planner_get_solution(const tavn_planner *p, int k, double *x, double *u)
+{
+    int s = valid(p), i;
+    if (s) return s;
+    if (k < 0 || k > N) return TAVN_ERR_RANGE;
+    if (x)
+        for (i = 0; i < NX; ++i) x[i] = p->x[k][i];
+    if (u && k < N)
+        for (i = 0; i < NU; ++i) u[i] = p->u[k][i];
+    return TAVN_OK;
+}
+
+int tavn_planner_stats(const tavn_planner *p, int *iterations, double *kkt, double *objective_value,
+                       double *defect, int *qp_iterations)
+{
+    int s = valid(p);
+    if (s) return s;
+    if (iterations) *iterations = p->iter;
+    if (kkt) *kkt = p->kkt;
+    if (objective_value) *objective_value = p->objective;
+    if (defect) *defect = p->defect;
+    if (qp_iterations) *qp_iterations = p->qp_iter;
+    return TAVN_OK;
+}

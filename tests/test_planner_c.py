@@ -1,0 +1,145 @@
+"""The generated C planner against IPOPT on the same NLP (tavn_gen.planner) and NumPy checks."""
+import numpy as np
+import pytest
+
+from tavn_gen import binding, reference
+from tavn_gen.camera import Camera
+from tavn_gen.goal import goal_pose, goal_state
+from tavn_gen.pbvs import interpolate
+from tavn_gen.planner import solve_ovs
+from tavn_gen.rotations import wrap_angle
+from tavn_gen.scenario import load_scenario
+
+pytestmark = pytest.mark.compiler
+
+
+@pytest.fixture(scope="module")
+def planner(neo_build):
+    return binding.Planner(neo_build)
+
+
+def _check_against_ipopt(cfg, sol, x0, xg, P, t_f):
+    ref = solve_ovs(cfg, x0, xg, P, t_f)
+    assert ref.success, ref.status
+    assert sol.status == 0, sol.message
+    assert abs(sol.objective - ref.objective) <= 1e-3 * abs(ref.objective)
+    N = cfg.planner.N
+    h = t_f / N
+    # dynamics re-simulated with the independent NumPy RK4
+    defects = [np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], np.zeros(3), h,
+                                    cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
+               for k in range(N)]
+    assert max(defects) <= 1e-8
+    xg_u = xg.copy()
+    xg_u[5] = x0[5] + wrap_angle(xg[5] - x0[5])
+    assert np.abs(sol.x[N] - xg_u).max() <= 1e-6
+    assert np.all(sol.x[0] == x0)
+    assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
+    # the objective as reported equals the objective recomputed in NumPy
+    cam = Camera.from_config(cfg)
+    Q, R = np.array(cfg.planner.Q), np.array(cfg.planner.R)
+    H = np.diag(cfg.H)
+    f = 0.0
+    for k in range(N):
+        e = sol.x[k] - xg_u
+        du = sol.u[k] - np.array(cfg.planner.u_ref)
+        ep = cam.project(sol.x[k], P) - np.array(cfg.planner.pixel_target)
+        f += 0.5 * (Q @ e**2 + R @ du**2 + H @ ep**2)
+    assert sol.objective == pytest.approx(f, rel=1e-9)
+    return ref
+
+
+@pytest.mark.parametrize("t_f", [10.2, 7.5, 6.6, 5.1])
+def test_paper_sim_matches_ipopt(cfg, planner, t_f):
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    planner.reset()
+    sol = planner.solve(sc.x0, xg, P, t_f)
+    _check_against_ipopt(cfg, sol, sc.x0, xg, P, t_f)
+
+
+def _random_case(cfg, rng):
+    """A target on a wall, a goal view (off-axis: near the image edge), a start 6-18 m away."""
+    cam = Camera.from_config(cfg)
+    P = rng.uniform([-20, -20, 2], [20, 20, 12])
+    facing = rng.uniform(-np.pi, np.pi)
+    depth = rng.uniform(3.0, 6.0)
+    # d_T^C off the optical axis by up to ~35 % of the half-width / half-height
+    d = np.array([rng.uniform(-0.3, 0.3) * depth, rng.uniform(-0.25, 0.25) * depth, depth])
+    pg, yaw = goal_pose(cam, P, facing, d)
+    xg = goal_state(pg, yaw)
+    # start behind the goal (seen from the target), offset sideways and in height
+    away = np.array([np.cos(facing), np.sin(facing), 0.0])
+    side = np.array([-np.sin(facing), np.cos(facing), 0.0])
+    p0 = pg + away * rng.uniform(4, 12) + side * rng.uniform(-6, 6) + [0, 0, rng.uniform(-3, 4)]
+    yaw0 = np.arctan2(P[1] - p0[1], P[0] - p0[0]) + rng.uniform(-0.3, 0.3)
+    x0 = np.array([*p0, 0, 0, yaw0, 0, 0, 0])
+    dist = np.abs(p0 - pg).sum()
+    t_f = dist / rng.uniform(1.5, 3.5)
+    return x0, xg, P, t_f
+
+
+def test_warm_start_converges_faster(cfg, planner):
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    planner.reset()
+    cold = planner.solve(sc.x0, xg, P, 6.6)
+    xg2 = xg + np.array([0.05, -0.05, 0.03, 0, 0, 0.02, 0, 0, 0])
+    warm = planner.solve(sc.x0, xg2, P, 6.6)
+    assert warm.iterations < cold.iterations
+    _check_against_ipopt(cfg, warm, sc.x0, xg2, P, 6.6)
+
+
+def _is_pbvs_fallback(cfg, sol, x0, xg, t_f):
+    ref = interpolate(x0, xg, t_f, cfg.planner.N, g=cfg.model.g)
+    assert np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
+    assert np.allclose(sol.x[1:-1, :3], ref.x[1:-1, :3], atol=1e-9)
+    assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
+
+
+def test_unreachable_goal_reports_and_falls_back(cfg, planner):
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    planner.reset()
+    sol = planner.solve(sc.x0, xg, P, 0.8)   # 20.6 m in 0.8 s is beyond the thrust and tilt limits
+    assert sol.status != 0 and sol.message != "success"
+    _is_pbvs_fallback(cfg, sol, sc.x0, xg, 0.8)
+
+
+def test_target_behind_camera_at_goal(cfg, planner):
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    xg_back = xg.copy()
+    xg_back[5] += np.pi   # looking away from the target at the goal
+    with pytest.raises(binding.TrackerError) as e:
+        planner.solve(sc.x0, xg_back, P, 6.6)
+    assert e.value.status == binding.ERR_TARGET_BEHIND
+    assert "behind" in e.value.message
+
+
+@pytest.mark.parametrize("bad", ["tf0", "tfneg", "tfnan", "x0nan", "goalinf", "targetnan"])
+def test_bad_inputs_are_api_errors(cfg, planner, bad):
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    x0 = sc.x0.copy()
+    t_f = 6.6
+    if bad == "tf0":
+        t_f = 0.0
+    elif bad == "tfneg":
+        t_f = -1.0
+    elif bad == "tfnan":
+        t_f = float("nan")
+    elif bad == "x0nan":
+        x0[4] = np.nan
+    elif bad == "goalinf":
+        xg = xg.copy()
+        xg[0] = np.inf
+    else:
+        P = P.copy()
+        P[2] = np.nan
+    with pytest.raises(binding.TrackerError) as e:
+        planner.solve(x0, xg, P, t_f)
+    assert e.value.status in (binding.ERR_ARGUMENT, binding.ERR_NONFINITE_INPUT)
+    # a later valid solve still works
+    planner.reset()
+    assert planner.solve(sc.x0, sc.goal(cfg)[0], sc.goal(cfg)[1], 7.5).status == 0
