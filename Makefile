@@ -15,8 +15,8 @@ $(STAMP): requirements.txt pyproject.toml
 	@touch $@
 
 run: $(STAMP)
-	$(VENV)/bin/tavn-gen config show > /dev/null
-	$(VENV)/bin/tavn-gen identify
+	$(VENV)/bin/tavn-gen build --build
+	$(VENV)/bin/tavn-gen experiment paper-sim --out results
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import Config
+from .binding import Planner
 from .flight import METHODS, fly, library_path, load_controllers
 from .metrics import EXTRA_FIELDS, RESULT_FIELDS, mean_over_trials
 
@@ -88,12 +89,14 @@ def _init_worker(cfg: Config, scenario, lib: str) -> None:
     """Per process: load the library once (tracker and observer)."""
     _W["cfg"], _W["scenario"] = cfg, scenario
     _W["tracker"], _W["observer"] = load_controllers(cfg, lib)
+    _W["planner"] = Planner(_W["tracker"].L)
 
 
 def _fly_one(method: str, t_f: float, seed: int, keep_series: bool) -> dict:
     cfg, sc = _W["cfg"], _W["scenario"]
     try:
-        r = fly(cfg, sc, method, t_f, seed=seed, tracker=_W["tracker"], observer=_W["observer"])
+        r = fly(cfg, sc, method, t_f, seed=seed, tracker=_W["tracker"], observer=_W["observer"],
+                planner=_W["planner"])
     except Exception as e:  # noqa: BLE001 - re-raised with the flight named
         raise ExperimentError(f"{method} t_f = {t_f} seed {seed}: {e}") from None
     out = {"method": method, "t_f": t_f, "seed": seed, "s_nom": r.s_nom, **r.metrics,

@@ -88,17 +88,33 @@ class FlightResult:
                 "wall_s": self.wall_s}
 
 
-def make_plan(cfg: Config, method: str, x0, x_goal, target_world, t_f: float):
-    """(Trajectory, info) for a method; the one place that chooses the OVS planner."""
+def make_plan(cfg: Config, method: str, x0, x_goal, target_world, t_f: float, planner=None):
+    """(Trajectory, info) for a method; the one place that chooses the OVS planner.
+
+    OVS is planned once, by the generated C planner when ``planner`` is given (the
+    flight's default), else by IPOPT on the same NLP; a C failure falls back to IPOPT.
+    """
     from .pbvs import interpolate
     if method == "pbvs":
         traj = interpolate(x0, x_goal, t_f, cfg.planner.N, g=cfg.model.g)
         return traj, {"solver": "interpolation", "success": True, "solve_time_s": 0.0}
-    from .planner import solve_ovs
-    res = solve_ovs(cfg, x0, x_goal, target_world, t_f)
+    from .binding import TrackerError
+    from .planner import solve_ovs, solve_ovs_c
+    res, note = None, ""
+    if planner is not None:
+        try:
+            res = solve_ovs_c(planner, cfg, x0, x_goal, target_world, t_f)
+        except TrackerError as e:
+            note = str(e)
+        if res is not None and not res.success:
+            note = f"C planner: {res.status}"
+    if res is None or not res.success:
+        res = solve_ovs(cfg, x0, x_goal, target_world, t_f)
     info = {"solver": res.solver, "success": bool(res.success), "status": str(res.status),
             "iterations": int(res.iterations), "solve_time_s": float(res.solve_time_s),
             "objective": float(res.objective)}
+    if note:
+        info["fallback_from"] = note
     if not res.success:
         raise FlightError(f"OVS planner failed ({res.solver}: {res.status}) for t_f = {t_f} s")
     return res.trajectory, info
@@ -129,25 +145,37 @@ class GaussMarkov:
         return v
 
 
+def _built_for(out: Path, cfg: Config) -> bool:
+    import json
+    man = out / f"{cfg.prefix}_manifest.json"
+    return man.is_file() and json.loads(man.read_text()).get("config_hash") == cfg.hash()
+
+
+def cache_dir(cfg: Config) -> Path:
+    """Where a config that ``generated/<name>/`` was not built from is generated."""
+    import os
+    root = os.environ.get("TAVN_GEN_CACHE") or Path.home() / ".cache" / "tavn-gen"
+    return Path(root) / f"{cfg.name}-{cfg.hash()[:12]}"
+
+
 def library_path(cfg: Config, lib=None, build: bool = True) -> Path:
-    """The compiled library for ``cfg``: ``lib`` if given, else ``generated/<name>/``, which
-    is (re)generated and compiled when missing or built from a different config hash."""
+    """The compiled library for ``cfg``: ``lib`` if given, else ``generated/<name>/`` when it
+    was generated from this very config, else a per-config-hash cache folder (generated
+    there when missing, so committed output is never overwritten); compiled with make."""
     if lib is not None:
         return Path(lib)
     from . import codegen
     out = codegen.default_out(cfg)
-    man = out / f"{cfg.prefix}_manifest.json"
-    import json
-    fresh = man.is_file() and json.loads(man.read_text()).get("config_hash") == cfg.hash()
-    if not fresh:
-        if not build:
-            raise FlightError(f"no library for config {cfg.name!r} (hash {cfg.hash()[:12]}) in "
-                              f"{out}: run `tavn-gen build --build`")
-        codegen.generate(cfg, out)
+    if not _built_for(out, cfg):
+        out = cache_dir(cfg)
+        if not _built_for(out, cfg):
+            if not build:
+                raise FlightError(f"no library for config {cfg.name!r} (hash {cfg.hash()[:12]}):"
+                                  " run `tavn-gen build --build`")
+            codegen.generate(cfg, out)
     # make is incremental: this compiles a generated folder whose library is missing or
     # older than its sources, and costs a few ms otherwise
-    so = codegen.compile_library(out)
-    return so
+    return codegen.compile_library(out)
 
 
 def load_controllers(cfg: Config, lib=None):
@@ -171,10 +199,11 @@ def _as_log(log):
 
 
 def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None, log=None,
-        tracker=None, observer=None, init_iterations: int = 10) -> FlightResult:
+        tracker=None, observer=None, init_iterations: int = 10, planner=None) -> FlightResult:
     """Fly one closed-loop flight (see the module docstring); ``log``: a FlightLog or an
     MCAP path (a CSV is written beside it).  ``tracker`` / ``observer`` may be passed to
-    reuse loaded objects (the experiment workers do); ``lib`` is the compiled library."""
+    reuse loaded objects (the experiment workers do), ``planner`` too (the generated C
+    planner, made from the tracker's library when None); ``lib`` is the compiled library."""
     if method not in METHODS:
         raise FlightError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     if not (isinstance(t_f, (int, float)) and math.isfinite(t_f) and t_f > 0):
@@ -189,14 +218,16 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     x_goal_true, _ = scenario.goal(cfg, None)
     target_det = detected_target(cfg, x_goal, scenario.desired_view)
     s_nom = scenario.nominal_speed(x_goal_true, t_f)
-    traj, plan_info = make_plan(cfg, method, x0, x_goal, target_det, t_f)
-
     if tracker is None:
         tracker, observer = load_controllers(cfg, lib)
     else:
         tracker.init()                      # a fresh tracker for every flight
         if observer is None:
             observer = CObserver(tracker.L.lib, observer_params(cfg), prefix=cfg.prefix)
+    if planner is None and method == "ovs":
+        from .binding import Planner
+        planner = Planner(tracker.L)
+    traj, plan_info = make_plan(cfg, method, x0, x_goal, target_det, t_f, planner)
     status_string = tracker.L.status_string
     N = tracker.N                           # the compiled horizon and prediction step
     dt_pred = tracker.dt

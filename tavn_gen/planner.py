@@ -264,6 +264,36 @@ def solve_ovs(cfg: Config, x0, x_goal, target_world, t_f: float, init: Trajector
     return _result(nlp, cfg, w, f, p, stats, dt, pbvs, xg, P)
 
 
+def solve_ovs_c(planner, cfg: Config, x0, x_goal, target_world, t_f: float,
+                warm: bool = False) -> PlanResult:
+    """The same NLP solved by the generated C planner (``tavn_gen.binding.Planner``).
+
+    Cold started from the PBVS interpolation unless ``warm`` (then from the planner's
+    previous solution).  On a solve failure ``success`` is False and ``trajectory`` is
+    the C planner's stored fallback, the PBVS interpolation.
+    """
+    x0, xg, P, t_f, _ = _check_problem(cfg, x0, x_goal, target_world, t_f, None)
+    if not warm:
+        planner.reset()
+    t0 = time.perf_counter()
+    sol = planner.solve(x0, xg, P, t_f)
+    dt = time.perf_counter() - t0
+    pbvs = interpolate(x0, xg, t_f, cfg.planner.N, g=cfg.model.g)
+    traj = Trajectory(t=pbvs.t, x=sol.x, u=sol.u, u_hover=np.array([0.0, 0.0, 0.0, cfg.model.g]))
+    cam = Camera.from_config(cfg)
+    pix = np.array([cam.project(xk, P) for xk in sol.x])
+    e = pix - np.asarray(cfg.planner.pixel_target)
+    xg_u = sol.x[-1] if sol.success else xg
+    Q, R, H = np.array(cfg.planner.Q), np.array(cfg.planner.R), np.diag(cfg.H)
+    terms = {"state": float(0.5 * sum(Q @ (x - xg_u) ** 2 for x in sol.x[:-1])),
+             "control": float(0.5 * sum(R @ (u - np.array(cfg.planner.u_ref)) ** 2 for u in sol.u)),
+             "image": float(0.5 * sum(H @ ek ** 2 for ek in e[:-1]))}
+    return PlanResult(trajectory=traj, pixels=pix, pixel_error=e, objective=sol.objective,
+                      status=sol.message, success=sol.success, iterations=sol.iterations,
+                      solve_time_s=dt, constraint_violation=sol.defect, kkt=sol.kkt,
+                      cost_terms=terms, fallback=pbvs, solver="c", x_goal=xg)
+
+
 def solve_feasible_pbvs(cfg: Config, x0, x_goal, target_world, t_f: float, Q=None, R=None,
                         f_ext=None, ipopt_options: dict | None = None) -> PlanResult:
     """A dynamically feasible PBVS: the same NLP with H = 0 following the PBVS poses.
