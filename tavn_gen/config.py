@@ -313,29 +313,43 @@ def from_dict(data: dict, source: str = "<dict>") -> Config:
     return cfg
 
 
-def builtin_names() -> list[str]:
-    return sorted(p.name[:-5] for p in resources.files("tavn_gen.configs").iterdir()
+def builtin_yaml_names(package: str) -> list[str]:
+    """Names of the ``*.yaml`` files shipped in a package folder."""
+    return sorted(p.name[:-5] for p in resources.files(package).iterdir()
                   if p.name.endswith(".yaml"))
 
 
-def load_config(path_or_name: str | Path | None = None) -> Config:
-    """Load a config file, or a built-in config by name (default ``neo``)."""
-    if path_or_name is None:
-        path_or_name = "neo"
-    p = Path(path_or_name)
-    if p.suffix not in (".yaml", ".yml") and str(path_or_name) in builtin_names():
-        text = resources.files("tavn_gen.configs").joinpath(f"{path_or_name}.yaml").read_text()
-        source = f"builtin:{path_or_name}"
+def read_yaml(name_or_path, package: str, kind: str) -> tuple[dict, str]:
+    """(mapping, source) of a built-in YAML (by name, from ``package``) or of a file.
+
+    Errors name the ``kind`` ("config", "scenario") and raise :class:`ConfigError`.
+    """
+    p = Path(name_or_path)
+    names = builtin_yaml_names(package)
+    if p.suffix not in (".yaml", ".yml") and str(name_or_path) in names:
+        text = resources.files(package).joinpath(f"{name_or_path}.yaml").read_text()
+        source = f"builtin:{name_or_path}"
     else:
         if not p.is_file():
-            raise ConfigError(f"config: no such file {str(p)!r} (built-in configs: "
-                              f"{', '.join(builtin_names())})")
+            raise ConfigError(f"{kind}: no such file {str(p)!r} (built-in {kind}s: "
+                              f"{', '.join(names)})")
         text = p.read_text()
         source = str(p)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise ConfigError(f"config {source}: not valid YAML ({e})".replace("\n", " ")) from None
+        raise ConfigError(f"{kind} {source}: not valid YAML ({e})".replace("\n", " ")) from None
+    return data, source
+
+
+def builtin_names() -> list[str]:
+    return builtin_yaml_names("tavn_gen.configs")
+
+
+def load_config(path_or_name: str | Path | None = None) -> Config:
+    """Load a config file, or a built-in config by name (default ``neo``)."""
+    data, source = read_yaml("neo" if path_or_name is None else path_or_name,
+                             "tavn_gen.configs", "config")
     return from_dict(data, source)
 
 

@@ -24,7 +24,8 @@ import numpy as np
 import yaml
 
 from .camera import Camera
-from .config import NX, Config, ConfigError, _build, _check_list, _check_number, _f, _opt
+from .config import (NX, Config, ConfigError, _build, _check_list, _check_number, _f, _opt,
+                     builtin_yaml_names, read_yaml)
 from .goal import goal_pose, goal_state
 
 _HALF_PI = math.pi / 2
@@ -189,26 +190,12 @@ def from_dict(data: dict, source: str = "<dict>") -> Scenario:
 
 
 def builtin_names() -> list[str]:
-    return sorted(p.name[:-5] for p in resources.files("tavn_gen.scenarios").iterdir()
-                  if p.name.endswith(".yaml"))
+    return builtin_yaml_names("tavn_gen.scenarios")
 
 
 def load_scenario(name_or_path: str | Path = "paper-sim") -> Scenario:
     """Load a scenario file, or a built-in scenario by name (default ``paper-sim``)."""
-    p = Path(name_or_path)
-    if p.suffix not in (".yaml", ".yml") and str(name_or_path) in builtin_names():
-        text = resources.files("tavn_gen.scenarios").joinpath(f"{name_or_path}.yaml").read_text()
-        source = f"builtin:{name_or_path}"
-    else:
-        if not p.is_file():
-            raise ConfigError(f"scenario: no such file {str(p)!r} (built-in scenarios: "
-                              f"{', '.join(builtin_names())})")
-        text = p.read_text()
-        source = str(p)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"scenario {source}: not valid YAML ({e})".replace("\n", " ")) from None
+    data, source = read_yaml(name_or_path, "tavn_gen.scenarios", "scenario")
     return from_dict(data, source)
 
 
