@@ -5,7 +5,7 @@ import importlib
 
 
 def add_arguments(p):
-    p.add_argument("target", choices=("tracker", "planner"), help="what to benchmark")
+    p.add_argument("target", choices=("tracker", "planner", "plant"), help="what to benchmark")
     p.add_argument("--config", default=None, metavar="FILE",
                    help="vehicle config YAML, or a built-in name (default: neo)")
     p.add_argument("--N", type=int, default=None, help="horizon (default: from the config)")
