@@ -226,7 +226,9 @@ def qp_structs(nx: int, nu: int):
                     ("c", d * nx), ("factored", ctypes.c_int), ("iter", ctypes.c_int),
                     ("factorizations", ctypes.c_int), ("fallback", ctypes.c_int),
                     ("nu", d * nx), ("M", d * (nx * nx)), ("piv", ctypes.c_int * nx),
-                    ("hist", ctypes.c_ulonglong * 16), ("nhist", ctypes.c_int)]
+                    ("hist", ctypes.c_ulonglong * 16), ("nhist", ctypes.c_int),
+                    ("a_nz", ctypes.c_ubyte * nx), ("b_nz", ctypes.c_ubyte * nu),
+                    ("a_row", ctypes.c_ubyte * (nx * nx)), ("b_row", ctypes.c_ubyte * (nx * nu))]
     return Stage, Header
 
 
@@ -256,6 +258,17 @@ class QP:
                 arr = np.asarray(val, float)
                 flat = arr.ravel(order="F") if arr.ndim == 2 else arr.ravel()
                 getattr(s, name)[:] = flat.tolist()
+
+    def set_structure(self, A_nz=None, B_nz=None):
+        """Structural non-zeros of every stage's A, B (boolean arrays; None = dense)."""
+        args = []
+        for m, shape in ((A_nz, (self.nx, self.nx)), (B_nz, (self.nx, self.nu))):
+            if m is None:
+                args.append(None)
+            else:
+                a = np.asarray(m, bool).reshape(shape).ravel(order="F").astype(np.uint8)
+                args.append((ctypes.c_ubyte * a.size)(*a.tolist()))
+        self.L.check("qp_set_structure", self.L.fn("qp_set_structure")(ctypes.byref(self.h), *args))
 
     def set_terminal(self, c=None):
         if c is None:

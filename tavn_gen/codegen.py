@@ -73,6 +73,13 @@ def model_functions(cfg: Config) -> list:
     ]
 
 
+def tracker_structure(cfg: Config) -> tuple:
+    """Column-major 0/1 masks of the structural non-zeros of the tracker's A and B."""
+    f = model.stage_sensitivities(cfg, cfg.tracker.rk4_substeps, cfg.tracker.dt)
+    return tuple(ca.DM.ones(f.sparsity_out(i)).full().ravel(order="F").astype(int).tolist()
+                 for i in (1, 2))
+
+
 def _generate_casadi(cfg: Config) -> dict:
     name = f"{cfg.prefix}_model"
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
@@ -158,6 +165,8 @@ def render(cfg: Config) -> dict:
         "u_min": _floats(cfg.limits.u_min), "u_max": _floats(cfg.limits.u_max),
         "Q": _floats(cfg.tracker.Q), "R": _floats(cfg.tracker.R), "P": _floats(cfg.tracker.P),
         "g": repr(float(cfg.model.g)), "dt": repr(float(cfg.tracker.dt)),
+        "A_nz": ", ".join(map(str, tracker_structure(cfg)[0])),
+        "B_nz": ", ".join(map(str, tracker_structure(cfg)[1])),
         "pl": cfg.planner, "pl_Q": _floats(cfg.planner.Q), "pl_R": _floats(cfg.planner.R),
         "pl_u_ref": _floats(cfg.planner.u_ref), "pl_pixel": _floats(cfg.planner.pixel_target),
         "pl_tol": repr(float(cfg.planner.tol)), "pl_tf_max": repr(PLANNER_TF_MAX),

@@ -75,12 +75,22 @@ typedef struct tavn_qp {
     int piv[TAVN_NX];
     unsigned long long hist[TAVN_QP_HIST];
     int nhist;
+    /* structural non-zeros of every A_k, B_k (tavn_qp_set_structure; dense by default):
+     * column j of A has a_nz[j] non-zero rows a_row[NX*j + 0 .. a_nz[j]-1], likewise B */
+    unsigned char a_nz[TAVN_NX];
+    unsigned char b_nz[TAVN_NU];
+    unsigned char a_row[TAVN_NX * TAVN_NX];
+    unsigned char b_row[TAVN_NX * TAVN_NU];
 } tavn_qp;
 
 /* N >= 1 stages (arrays of N+1), max_iter >= 1.  Clears the terminal constraint. */
 int tavn_qp_setup(tavn_qp *qp, int N, int max_iter);
 /* c: terminal target dx_N = c (NX values), or NULL to remove the constraint. */
 int tavn_qp_set_terminal(tavn_qp *qp, const double *c);
+/* Declare the structural non-zeros of every stage's A and B (column-major 0/1 masks of
+ * NX*NX and NX*NU entries; NULL = dense).  Entries outside them must be zero in every
+ * stage: the products skip them.  tavn_qp_setup resets both to dense. */
+int tavn_qp_set_structure(tavn_qp *qp, const unsigned char *A_nz, const unsigned char *B_nz);
 /* Backward recursion for the stages' current act[] (independent of dx_0). */
 int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st);
 /* Forward pass from dx0 and active-set iterations (refactoring when it changes). */

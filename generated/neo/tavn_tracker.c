@@ -98,6 +98,7 @@ int tavn_tracker_init(tavn_tracker *t)
     if (!t) return TAVN_ERR_NULL;
     memset(t, 0, sizeof *t);
     tavn_qp_setup(&t->qp, N, TAVN_TRACKER_QP_MAX_ITER);
+    tavn_qp_set_structure(&t->qp, tavn_tracker_A_nz, tavn_tracker_B_nz);
     for (k = 0; k <= N; ++k) {
         const double *q = k < N ? tavn_tracker_Q : tavn_tracker_P;
         for (i = 0; i < NX; ++i) t->st[k].Q[i + NX * i] = q[i];

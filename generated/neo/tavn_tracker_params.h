@@ -11,6 +11,9 @@ static const double tavn_tracker_P[TAVN_NX] = { 160.0, 160.0, 240.0, 20.0, 20.0,
 /* box limits on u */
 static const double tavn_tracker_u_min[TAVN_NU] = { -0.436, -0.436, -1.5, 5.0 };
 static const double tavn_tracker_u_max[TAVN_NU] = { 0.436, 0.436, 1.5, 20.0 };
+/* structural non-zeros of the stage Jacobians A, B (column-major, from CasADi's sparsity) */
+static const unsigned char tavn_tracker_A_nz[TAVN_NX * TAVN_NX] = { 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1 };
+static const unsigned char tavn_tracker_B_nz[TAVN_NX * TAVN_NU] = { 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1 };
 /* gravity (m/s^2): level-hover thrust */
 static const double tavn_tracker_g = 9.81;
 

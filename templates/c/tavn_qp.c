@@ -34,6 +34,24 @@ int tavn_qp_setup(tavn_qp *qp, int N, int max_iter)
     for (i = 0; i < NX; ++i) { qp->c[i] = 0.0; qp->nu[i] = 0.0; qp->piv[i] = i; }
     for (i = 0; i < NX * NX; ++i) qp->M[i] = 0.0;
     for (i = 0; i < TAVN_QP_HIST; ++i) qp->hist[i] = 0;
+    return tavn_qp_set_structure(qp, 0, 0);
+}
+
+int tavn_qp_set_structure(tavn_qp *qp, const unsigned char *A_nz, const unsigned char *B_nz)
+{
+    int i, j;
+    if (!qp) return TAVN_ERR_NULL;
+    for (j = 0; j < NX; ++j) {
+        qp->a_nz[j] = 0;
+        for (i = 0; i < NX; ++i)
+            if (!A_nz || A_nz[i + NX * j]) qp->a_row[NX * j + qp->a_nz[j]++] = (unsigned char)i;
+    }
+    for (j = 0; j < NU; ++j) {
+        qp->b_nz[j] = 0;
+        for (i = 0; i < NX; ++i)
+            if (!B_nz || B_nz[i + NX * j]) qp->b_row[NX * j + qp->b_nz[j]++] = (unsigned char)i;
+    }
+    qp->factored = 0;
     return TAVN_OK;
 }
 
@@ -94,55 +112,111 @@ static double bound_of(const tavn_qp_stage *s, int i)
     return s->act[i] < 0 ? s->lb[i] : s->ub[i];
 }
 
-/* One backward Riccati step: stage s from its successor n (P, p, Pi). */
-static int backward_stage(tavn_qp_stage *s, const tavn_qp_stage *n, int terminal, int pn)
+/* x = L⁻ᵀL⁻¹x with the inverse diagonal dinv of L */
+static void chol_solve_d(const double *L, const double *dinv, double *x)
 {
-    double PA[NX * NX], PB[NX * NU], w[NX], S[NU * NX], G[NU * NU], gu[NU], rhs[NU];
-    int i, j, l, a, st;
+    int i, l;
+    for (i = 0; i < NU; ++i) {
+        double v = x[i];
+        for (l = 0; l < i; ++l) v -= L[i + NU * l] * x[l];
+        x[i] = v * dinv[i];
+    }
+    for (i = NU - 1; i >= 0; --i) {
+        double v = x[i];
+        for (l = i + 1; l < NU; ++l) v -= L[l + NU * i] * x[l];
+        x[i] = v * dinv[i];
+    }
+}
+
+/* One backward Riccati step: stage s from its successor n (P, p, Pi).  The products
+ * with A and B run over their structural non-zeros (qp->a_row, b_row) as axpys of
+ * contiguous columns.  With G = R + BᵀPB reduced to the free set and G~ = L Lᵀ,
+ * S~ = S + BᵀPA with the clamped rows zeroed and V = L⁻¹S~: K = -L⁻ᵀV and
+ * P = Q + AᵀPA - VᵀV (mirrored from its upper triangle). */
+static int backward_stage(const tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_stage *n,
+                          int terminal, int pn)
+{
+    /* row-major work arrays (Xr[a][j] = X[a, j]); PAt[l][.] = row l of PA */
+    double PA[NX][NX], PAt[NX][NX], PB[NU][NX], PBt[NX][NU], w[NX], Sr[NU][NX], Vr[NU][NX];
+    double Kr[NU][NX], H[NX], G[NU * NU], gu[NU], rhs[NU], dinv[NU];
+    double S[NU * NX];
+    int i, j, l, a, t, st;
     const double *P = n->P, *A = s->A, *B = s->B;
 
-    for (j = 0; j < NX; ++j)
-        for (i = 0; i < NX; ++i) {
-            double v = 0.0;
-            for (l = 0; l < NX; ++l) v += P[i + NX * l] * A[l + NX * j];
-            PA[i + NX * j] = v;
+    /* PA = P A, PB = P B (columns), w = p + P b */
+    for (j = 0; j < NX; ++j) {
+        const unsigned char *rows = qp->a_row + NX * j;
+        double c[NX];
+        for (i = 0; i < NX; ++i) c[i] = 0.0;
+        for (t = 0; t < qp->a_nz[j]; ++t) {
+            const double *Pl = P + NX * rows[t], v = A[rows[t] + NX * j];
+            for (i = 0; i < NX; ++i) c[i] += Pl[i] * v;
         }
-    for (j = 0; j < NU; ++j)
-        for (i = 0; i < NX; ++i) {
-            double v = 0.0;
-            for (l = 0; l < NX; ++l) v += P[i + NX * l] * B[l + NX * j];
-            PB[i + NX * j] = v;
-        }
-    for (i = 0; i < NX; ++i) {
-        double v = n->p[i];
-        for (l = 0; l < NX; ++l) v += P[i + NX * l] * s->b[l];
-        w[i] = v;
+        for (i = 0; i < NX; ++i) PA[j][i] = c[i];
     }
-    for (j = 0; j < NX; ++j)
-        for (a = 0; a < NU; ++a) {
-            double v = s->S[a + NU * j];
-            for (l = 0; l < NX; ++l) v += B[l + NX * a] * PA[l + NX * j];
-            S[a + NU * j] = v;
+    for (j = 0; j < NU; ++j) {
+        const unsigned char *rows = qp->b_row + NX * j;
+        double c[NX];
+        for (i = 0; i < NX; ++i) c[i] = 0.0;
+        for (t = 0; t < qp->b_nz[j]; ++t) {
+            const double *Pl = P + NX * rows[t], v = B[rows[t] + NX * j];
+            for (i = 0; i < NX; ++i) c[i] += Pl[i] * v;
         }
-    for (j = 0; j < NU; ++j)
-        for (a = 0; a < NU; ++a) {
-            double v = s->R[a + NU * j];
-            for (l = 0; l < NX; ++l) v += B[l + NX * a] * PB[l + NX * j];
-            G[a + NU * j] = v;
-        }
+        for (i = 0; i < NX; ++i) PB[j][i] = c[i];
+    }
+    for (i = 0; i < NX; ++i) w[i] = n->p[i];
+    for (l = 0; l < NX; ++l) {
+        const double v = s->b[l];
+        for (i = 0; i < NX; ++i) w[i] += P[i + NX * l] * v;
+    }
+    for (l = 0; l < NX; ++l) {
+        for (j = 0; j < NX; ++j) PAt[l][j] = PA[j][l];
+        for (a = 0; a < NU; ++a) PBt[l][a] = PB[a][l];
+    }
+    /* rows of S = S_k + BᵀPA and G = R + BᵀPB, gu = r + Bᵀw */
     for (a = 0; a < NU; ++a) {
-        double v = s->r[a];
-        for (l = 0; l < NX; ++l) v += B[l + NX * a] * w[l];
+        const unsigned char *rows = qp->b_row + NX * a;
+        double c[NX], g[NU], v = s->r[a];
+        for (j = 0; j < NX; ++j) c[j] = s->S[a + NU * j];
+        for (j = 0; j < NU; ++j) g[j] = s->R[a + NU * j];
+        for (t = 0; t < qp->b_nz[a]; ++t) {
+            const int r = rows[t];
+            const double bv = B[r + NX * a];
+            for (j = 0; j < NX; ++j) c[j] += bv * PAt[r][j];
+            for (j = 0; j < NU; ++j) g[j] += bv * PBt[r][j];
+            v += bv * w[r];
+        }
+        for (j = 0; j < NX; ++j) Sr[a][j] = c[j];
+        for (j = 0; j < NU; ++j) G[a + NU * j] = g[j];
         gu[a] = v;
     }
     st = chol_reduced(G, s->act, s->L);
     if (st) return st;
-    /* K: G~ K = -S on the free rows, 0 on the clamped ones */
-    for (j = 0; j < NX; ++j) {
-        for (a = 0; a < NU; ++a) rhs[a] = s->act[a] ? 0.0 : -S[a + NU * j];
-        chol_solve(s->L, rhs);
-        for (a = 0; a < NU; ++a) s->K[a + NU * j] = rhs[a];
+    for (a = 0; a < NU; ++a) dinv[a] = 1.0 / s->L[a + NU * a];
+    /* V = L⁻¹S~ and K = -L⁻ᵀV, row by row (zero rows at the clamped components) */
+    for (a = 0; a < NU; ++a) {
+        double c[NX];
+        for (j = 0; j < NX; ++j) c[j] = s->act[a] ? 0.0 : Sr[a][j];
+        for (l = 0; l < a; ++l) {
+            const double v = s->L[a + NU * l];
+            for (j = 0; j < NX; ++j) c[j] -= v * Vr[l][j];
+        }
+        for (j = 0; j < NX; ++j) Vr[a][j] = c[j] * dinv[a];
     }
+    for (a = NU - 1; a >= 0; --a) {
+        double c[NX];
+        for (j = 0; j < NX; ++j) c[j] = -Vr[a][j];
+        for (l = a + 1; l < NU; ++l) {
+            const double v = s->L[l + NU * a];
+            for (j = 0; j < NX; ++j) c[j] -= v * Kr[l][j];
+        }
+        for (j = 0; j < NX; ++j) Kr[a][j] = c[j] * dinv[a];
+    }
+    for (j = 0; j < NX; ++j)
+        for (a = 0; a < NU; ++a) {
+            s->K[a + NU * j] = Kr[a][j];
+            S[a + NU * j] = Sr[a][j];
+        }
     /* k: G_ff k_f = -(gu_f + G_fa c_a), k_a = c_a */
     for (a = 0; a < NU; ++a) {
         if (s->act[a]) {
@@ -154,22 +228,31 @@ static int backward_stage(tavn_qp_stage *s, const tavn_qp_stage *n, int terminal
             rhs[a] = v;
         }
     }
-    chol_solve(s->L, rhs);
+    chol_solve_d(s->L, dinv, rhs);
     for (a = 0; a < NU; ++a) s->k[a] = rhs[a];
-    /* P = Q + AᵀPA + SᵀK (symmetric), p = q + Aᵀw + Sᵀk */
+    /* P = Q + AᵀPA - VᵀV: column j = A's columns weighted ... mirrored from i <= j */
     for (j = 0; j < NX; ++j) {
+        const unsigned char *rows = qp->a_row + NX * j;
+        for (i = 0; i < NX; ++i) H[i] = 0.0;
+        for (t = 0; t < qp->a_nz[j]; ++t) {
+            const double v = A[rows[t] + NX * j];
+            for (i = 0; i < NX; ++i) H[i] += v * PAt[rows[t]][i];
+        }
+        for (a = 0; a < NU; ++a) {
+            const double v = Vr[a][j];
+            for (i = 0; i < NX; ++i) H[i] -= v * Vr[a][i];
+        }
         for (i = 0; i <= j; ++i) {
-            double v = 0.0, u = 0.0;
-            for (l = 0; l < NX; ++l) v += A[l + NX * i] * PA[l + NX * j];
-            for (a = 0; a < NU; ++a) u += S[a + NU * i] * s->K[a + NU * j];
-            v += u + 0.5 * (s->Q[i + NX * j] + s->Q[j + NX * i]);
+            const double v = H[i] + 0.5 * (s->Q[i + NX * j] + s->Q[j + NX * i]);
             s->P[i + NX * j] = v;
             s->P[j + NX * i] = v;
         }
     }
+    /* p = q + Aᵀw + Sᵀk */
     for (i = 0; i < NX; ++i) {
+        const unsigned char *rows = qp->a_row + NX * i;
         double v = s->q[i];
-        for (l = 0; l < NX; ++l) v += A[l + NX * i] * w[l];
+        for (t = 0; t < qp->a_nz[i]; ++t) v += A[rows[t] + NX * i] * w[rows[t]];
         for (a = 0; a < NU; ++a) v += S[a + NU * i] * s->k[a];
         s->p[i] = v;
     }
@@ -254,7 +337,7 @@ static int factor(tavn_qp *qp, tavn_qp_stage *st, int pn)
         }
     for (i = 0; i < NX; ++i) st[N].p[i] = st[N].q[i];
     for (k = N - 1; k >= 0; --k) {
-        s = backward_stage(&st[k], &st[k + 1], qp->terminal, pn);
+        s = backward_stage(qp, &st[k], &st[k + 1], qp->terminal, pn);
         if (s) return s;
     }
     qp->factorizations++;
@@ -295,22 +378,29 @@ int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
 /* dx, du from dx0 with du = K dx + k + Kn nu (nu used when use_nu). */
 static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_nu)
 {
-    int N = qp->N, i, l, a, k;
+    int N = qp->N, i, l, a, k, t;
     for (i = 0; i < NX; ++i) st[0].dx[i] = dx0[i];
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &st[k];
-        for (a = 0; a < NU; ++a) {
-            double v = c->k[a];
-            for (l = 0; l < NX; ++l) v += c->K[a + NU * l] * c->dx[l];
-            if (use_nu)
-                for (l = 0; l < NX; ++l) v += c->Kn[a + NU * l] * qp->nu[l];
-            c->du[a] = v;
+        double *xn = st[k + 1].dx, du[NU];
+        for (a = 0; a < NU; ++a) du[a] = c->k[a];
+        for (l = 0; l < NX; ++l)
+            for (a = 0; a < NU; ++a) du[a] += c->K[a + NU * l] * c->dx[l];
+        if (use_nu)
+            for (l = 0; l < NX; ++l)
+                for (a = 0; a < NU; ++a) du[a] += c->Kn[a + NU * l] * qp->nu[l];
+        for (a = 0; a < NU; ++a) c->du[a] = du[a];
+        /* dx_{k+1} = b + A dx + B du over the structural non-zeros */
+        for (i = 0; i < NX; ++i) xn[i] = c->b[i];
+        for (l = 0; l < NX; ++l) {
+            const unsigned char *rows = qp->a_row + NX * l;
+            const double v = c->dx[l];
+            for (t = 0; t < qp->a_nz[l]; ++t) xn[rows[t]] += c->A[rows[t] + NX * l] * v;
         }
-        for (i = 0; i < NX; ++i) {
-            double v = c->b[i];
-            for (l = 0; l < NX; ++l) v += c->A[i + NX * l] * c->dx[l];
-            for (a = 0; a < NU; ++a) v += c->B[i + NX * a] * c->du[a];
-            st[k + 1].dx[i] = v;
+        for (a = 0; a < NU; ++a) {
+            const unsigned char *rows = qp->b_row + NX * a;
+            const double v = du[a];
+            for (t = 0; t < qp->b_nz[a]; ++t) xn[rows[t]] += c->B[rows[t] + NX * a] * v;
         }
     }
 }
@@ -318,12 +408,12 @@ static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_n
 /* lam_k = P_k dx_k + p_k (+ Pi_k nu) and g_k = R du + r + Bᵀlam_{k+1}. */
 static void duals(tavn_qp *qp, tavn_qp_stage *st)
 {
-    int N = qp->N, i, l, a, k;
+    int N = qp->N, i, l, a, k, t;
     for (k = 0; k <= N; ++k) {
         tavn_qp_stage *c = &st[k];
         for (i = 0; i < NX; ++i) {
             double v = c->p[i];
-            for (l = 0; l < NX; ++l) v += c->P[i + NX * l] * c->dx[l];
+            for (l = 0; l < NX; ++l) v += c->P[l + NX * i] * c->dx[l];   /* P symmetric */
             if (qp->terminal)
                 for (l = 0; l < NX; ++l) v += c->Pi[i + NX * l] * qp->nu[l];
             c->lam[i] = v;
@@ -332,10 +422,11 @@ static void duals(tavn_qp *qp, tavn_qp_stage *st)
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &st[k];
         for (a = 0; a < NU; ++a) {
+            const unsigned char *rows = qp->b_row + NX * a;
             double v = c->r[a];
             for (l = 0; l < NU; ++l) v += c->R[a + NU * l] * c->du[l];
             for (l = 0; l < NX; ++l) v += c->S[a + NU * l] * c->dx[l];
-            for (l = 0; l < NX; ++l) v += c->B[l + NX * a] * st[k + 1].lam[l];
+            for (t = 0; t < qp->b_nz[a]; ++t) v += c->B[rows[t] + NX * a] * st[k + 1].lam[rows[t]];
             c->g[a] = v;
         }
     }
