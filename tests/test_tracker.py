@@ -292,3 +292,32 @@ def test_shift_moves_warm_start(lib):
 def test_struct_is_caller_owned(lib):
     t = binding.Tracker(lib)
     assert t.sizeof == lib.fn("tracker_sizeof")() and t.sizeof > 0
+
+
+def test_structured_qp_equals_dense_qp(lib):
+    """The QP with the tracker's A, B structure declared gives the dense path's solution."""
+    A_nz, B_nz = (np.array(m, bool) for m in codegen.tracker_structure(load_config("neo")))
+    A_nz, B_nz = A_nz.reshape(9, 9, order="F"), B_nz.reshape(9, 4, order="F")
+    assert A_nz.sum() < 81 and B_nz.sum() < 36   # the structure is worth exploiting
+    rng = np.random.default_rng(11)
+    N = 12
+    sols = []
+    for structured in (False, True):
+        qp = binding.QP(lib, N, max_iter=50)
+        if structured:
+            qp.set_structure(A_nz, B_nz)
+        rng = np.random.default_rng(11)
+        for k in range(N + 1):
+            M = rng.normal(size=(9, 9))
+            W = rng.normal(size=(4, 4))
+            A = np.where(A_nz, np.eye(9) + 0.1 * rng.normal(size=(9, 9)), 0.0)
+            B = np.where(B_nz, rng.normal(size=(9, 4)), 0.0)
+            qp.set_stage(k, Q=M @ M.T / 9, q=rng.normal(size=9), R=W @ W.T / 4 + 0.5 * np.eye(4),
+                         r=rng.normal(size=4), A=A, B=B, b=0.1 * rng.normal(size=9),
+                         lb=-0.3 * np.ones(4), ub=0.3 * np.ones(4))
+        assert qp.solve(rng.normal(size=9)) == 0
+        sols.append(qp.solution())
+    d, s = sols
+    assert np.array_equal(d["act"], s["act"]) and np.abs(d["act"]).sum() > 0
+    for key in ("dx", "du", "lam", "g"):
+        assert np.abs(d[key] - s[key]).max() <= 1e-12 * (1.0 + np.abs(d[key]).max())
