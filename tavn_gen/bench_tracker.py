@@ -5,14 +5,19 @@ C harness (``templates/bench_tracker.c.j2``) times each call with CLOCK_MONOTONI
 The flight runs on the NumPy reference model at 100 Hz: hover → a point 5 m away with
 a 90° yaw along a smooth moving reference, then a slow circle.  The peer is CasADi's
 ``sqpmethod`` (qpsol ``qrqp``, ``max_iter`` 1) on the same OCP, warm-started from its
-previous solution, as generated C code timed by the same harness.
+previous solution, as generated C code timed by the same harness.  The peer is
+Gauss-Newton like the tracker: its ``hess_lag`` is the (constant, diagonal) Hessian of the
+least-squares cost without the constraints' curvature, so both solve the identical QP per
+iteration (checked on the first step: the same u0).
 """
 from __future__ import annotations
 
 import ctypes
 import dataclasses
 import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -24,6 +29,10 @@ from .binding import Library, Tracker
 from .config import load_config
 
 _D = ctypes.POINTER(ctypes.c_double)
+
+
+def _progress(msg: str):
+    print(f"  ... {msg}", file=sys.stderr, flush=True)
 
 
 def reference_at(t: float, goal_dist=5.0, T_move=4.0):
@@ -76,11 +85,17 @@ def _peer(cfg, folder: Path):
         g.append(F(X[:, k], U[:, k], fe, t.dt) - X[:, k + 1])
     J += ca.sumsqr(np.sqrt(P) * (X[:, N] - Xr[:, N]))
     w = ca.vertcat(ca.vec(X), ca.vec(U))
-    opts = {"qpsol": "qrqp", "max_iter": 1, "print_header": False, "print_iteration": False,
+    g = ca.vertcat(*g)
+    # Gauss-Newton: lam_f * the cost Hessian (constant diagonal), no lam_g' d2g term
+    h_cost = ca.DM(np.concatenate([np.tile(2 * Q, N), 2 * P, np.tile(2 * R, N)]))
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+    hess_gn = ca.Function("peer_hess_gn", [w, p, lam_f, lam_g], [lam_f * ca.diag(h_cost)],
+                          ["x", "p", "lam_f", "lam_g"], ["hess"])
+    opts = {"qpsol": "qrqp", "max_iter": 1, "hess_lag": hess_gn, "print_header": False, "print_iteration": False,
             "print_time": False, "print_status": False, "error_on_fail": False,
             "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
                               "error_on_fail": False}}
-    S = ca.nlpsol("peer", "sqpmethod", {"x": w, "f": J, "g": ca.vertcat(*g), "p": p}, opts)
+    S = ca.nlpsol("peer", "sqpmethod", {"x": w, "f": J, "g": g, "p": p}, opts)
     lbw = np.concatenate([-np.inf * np.ones(nx * (N + 1)), np.tile(cfg.u_min, N)])
     ubw = np.concatenate([np.inf * np.ones(nx * (N + 1)), np.tile(cfg.u_max, N)])
     ng = nx * (N + 1)
@@ -153,6 +168,7 @@ def run(args) -> int:
     hover = np.array([0.0, 0.0, 0.0, cfg.model.g])
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
+        _progress(f"building the tracker (N = {N})")
         codegen.generate(cfg, folder)
         codegen.compile_library(folder)
         L = Library(folder)
@@ -182,9 +198,11 @@ def run(args) -> int:
                     s = step_fn(t.handle, xc.ctypes.data_as(_D), u0.ctypes.data_as(_D), ns)
                     rec["step"].append(ns[0])
                 rec["status"].append(s)
+                rec.setdefault("u_first", u0.copy())
                 return u0.copy()
             return control
 
+        _progress(f"{steps} closed-loop steps with {p}_tracker_step, then with preparation + feedback")
         x_end = _flight(cfg, steps, tracker_control(False), f_true)
         _flight(cfg, steps, tracker_control(True), f_true)
         # peer: CasADi sqpmethod + qrqp, 1 iteration, generated C
@@ -192,8 +210,12 @@ def run(args) -> int:
         import os
         os.chdir(folder)
         try:
+            _progress("generating the CasADi peer (sqpmethod + qrqp, Gauss-Newton)")
             S, lbw, ubw, ng = _peer(cfg, folder)
+            t0 = time.monotonic()
+            _progress("compiling the peer's generated C (-O3; about 10-30 s)")
             peer = _PeerC(S, folder, H)
+            _progress(f"compiled in {time.monotonic() - t0:.0f} s; {steps} closed-loop steps with the peer")
         finally:
             os.chdir(cwd)
         nw = lbw.size
@@ -213,7 +235,9 @@ def run(args) -> int:
                 peer_fail += 1
                 return np.clip(state["w"][9 * (N + 1):9 * (N + 1) + 4], cfg.u_min, cfg.u_max)
             state.update(w=w, lam_g=out["lam_g"], lam_x=out["lam_x"])
-            return np.clip(w[9 * (N + 1):9 * (N + 1) + 4], cfg.u_min, cfg.u_max)
+            u_peer = np.clip(w[9 * (N + 1):9 * (N + 1) + 4], cfg.u_min, cfg.u_max)
+            state.setdefault("u_first", u_peer)
+            return u_peer
 
         x_peer = _flight(cfg, steps, peer_control, f_true)
         size_out = subprocess.run(["size"] + sorted(str(o) for o in folder.glob(f"{p}_*.o")),
@@ -231,6 +255,8 @@ def run(args) -> int:
         print(f"{name:34s}{s[0]:10.1f}{s[1]:10.1f}{s[2]:10.1f}")
     print(f"ratio peer / step (median): {s_peer[0] / s_step[0]:.1f}x; "
           f"peer / feedback: {s_peer[0] / s_fb[0]:.1f}x")
+    print(f"same problem: first-step u0 of tracker and peer (identical start) differ by "
+          f"{np.abs(rec['u_first'] - state.get('u_first', np.nan)).max():.1e}")
     print(f"tracker non-zero statuses: {n_bad} of {2 * steps}; peer failures: {peer_fail}")
     print(f"final position error: tracker {np.linalg.norm(x_end[:3] - reference_at(steps * 0.01)[:3]):.3f} m, "
           f"peer {np.linalg.norm(x_peer[:3] - reference_at(steps * 0.01)[:3]):.3f} m")
