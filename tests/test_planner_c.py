@@ -79,6 +79,20 @@ def _random_case(cfg, rng):
     return x0, xg, P, t_f
 
 
+def test_random_cases_match_ipopt(cfg, planner):
+    rng = np.random.default_rng(2026)
+    cam = Camera.from_config(cfg)
+    done = 0
+    while done < 20:
+        x0, xg, P, t_f = _random_case(cfg, rng)
+        if cam.point_in_camera(x0, P)[2] < 1.0:
+            continue
+        planner.reset()
+        sol = planner.solve(x0, xg, P, t_f)
+        _check_against_ipopt(cfg, sol, x0, xg, P, t_f)
+        done += 1
+
+
 def test_warm_start_converges_faster(cfg, planner):
     sc = load_scenario("paper-sim")
     xg, P = sc.goal(cfg)

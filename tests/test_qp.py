@@ -235,13 +235,7 @@ def _with_cross_terms(rng, st, N):
     return st
 
 
-_DUAL_NEWTON_BUG = pytest.mark.xfail(
-    strict=True, reason="dual-Newton terminal fallback fails with strong cross terms + bounds "
-    "(returns QP_TERMINAL_SINGULAR); to fix in tavn_qp.c")
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, pytest.param(5, marks=_DUAL_NEWTON_BUG), 6,
-                                  pytest.param(7, marks=_DUAL_NEWTON_BUG)])
+@pytest.mark.parametrize("seed", range(8))
 def test_cross_term_matches_dense_kkt(lib, seed):
     """Stage cross terms S_k (exact-Hessian SQP), with and without bounds and terminal constraint."""
     rng = np.random.default_rng(300 + seed)

@@ -16,6 +16,9 @@
 #define MAX_BACKTRACK 30
 #define NEWTON_SWITCH 1e-1
 #define FEAS_TOL 1e-10      /* max |dynamics defect| and |x_N - x_goal| at convergence */
+#define REG_MIN 1e-4       /* exact-Hessian regularisation delta: first try, and below it 0 */
+#define REG_MAX 1e4
+#define NEWTON_TERMINAL_WEIGHT 1e7  /* convexifies the Riccati tail (solution unchanged) */
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
@@ -313,6 +316,17 @@ static double stationarity(const tavn_planner *p)
     return m;
 }
 
+/* + d I on the Hessian blocks of the free variables (Q_k for k >= 1, R_k). */
+static void shift_hessian(tavn_planner *p, double d)
+{
+    int k, i;
+    for (k = 0; k < N; ++k) {
+        for (i = 0; i < NU; ++i) p->st[k].R[i + NU * i] += d;
+        if (k > 0)
+            for (i = 0; i < NX; ++i) p->st[k].Q[i + NX * i] += d;
+    }
+}
+
 static int fail(tavn_planner *p, const double *x0, double t_f, int status)
 {
     interpolate(p, x0, t_f);
@@ -356,13 +370,29 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     }
     if (f == HUGE_VAL) return fail(p, x0, t_f, TAVN_PLANNER_TARGET_LOST);
     p->mu = 0.0;
+    p->reg = 0.0;
     for (it = 0; it < TAVN_PLANNER_MAX_ITER; ++it) {
         if ((s = linearize(p, newton)) != 0) return fail(p, x0, t_f, s);
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
         tavn_qp_set_terminal(&p->qp, c);
-        terminal_weight(p, c, newton ? ELASTIC_WEIGHT : 0.0);
+        terminal_weight(p, c, newton ? NEWTON_TERMINAL_WEIGHT : 0.0);
         s = tavn_qp_solve(&p->qp, p->st, zero);
         p->qp_iter += p->qp.iter;
+        if (newton) {
+            /* inertia correction: an exact Hessian that is not positive definite on the
+             * reduced space (a Riccati pivot fails) gets + delta I, delta grown tenfold
+             * until the QP is convex; after a success delta shrinks for the next one */
+            double d = p->reg;
+            if (s == TAVN_OK) p->reg = p->reg > REG_MIN ? p->reg / 4.0 : 0.0;
+            while (s == TAVN_QP_SINGULAR && d < REG_MAX) {
+                double dn = d < REG_MIN ? REG_MIN : 10.0 * d;
+                shift_hessian(p, dn - d);
+                d = dn;
+                s = tavn_qp_solve(&p->qp, p->st, zero);
+                p->qp_iter += p->qp.iter;
+                if (s == TAVN_OK) p->reg = d;
+            }
+        }
         if (newton && s != TAVN_OK) {
             /* the exact Hessian is not positive definite on the reduced space here:
              * Gauss-Newton again until the iterate is closer */

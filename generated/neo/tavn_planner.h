@@ -35,6 +35,7 @@ typedef struct tavn_planner {
     double target[3];
     double h;                                /* t_f / N */
     double mu;                               /* l1 merit penalty */
+    double reg;                              /* exact-Hessian regularisation delta */
     double objective;
     double kkt;                              /* final KKT residual (inf-norm) */
     double defect;                           /* final max |dynamics defect| */

@@ -5,7 +5,6 @@
 #define NX TAVN_NX
 #define NU TAVN_NU
 #define BOUND_TOL 1e-10   /* violation / multiplier tolerance of the active-set test */
-#define KKT_TOL 1e-9      /* projected Newton: size of the projected gradient step */
 
 int tavn_qp_sizeof_stage(void) { return (int)sizeof(tavn_qp_stage); }
 int tavn_qp_sizeof(void) { return (int)sizeof(tavn_qp); }
@@ -555,82 +554,119 @@ static void gradient(tavn_qp *qp, tavn_qp_stage *st)
     }
 }
 
-/* Projected Newton with an Armijo search on the QP objective (no terminal constraint). */
-static int projected_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+/* Primal active set (no terminal constraint), the fallback when the primal-dual
+ * iterations cycle: from the projection of the current iterate, with the working set W
+ * = the components at a bound, each iteration solves the problem with W fixed (one
+ * factorisation), then takes the projection of that solution onto the box when it
+ * lowers the objective (the bounds it clamps join W), else moves towards the solution
+ * up to the first bound that blocks (added to W), or, when none blocks, releases the components of W with wrong-signed
+ * multipliers.  The objective decreases monotonically and a strictly convex problem
+ * ends in finitely many steps, unlike primal-dual updates (which may cycle) or
+ * projected Newton (which stalls when the Hessian is far from diagonal).  On the
+ * iteration limit the feasible, re-simulated current iterate is returned. */
+static int primal_active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
-    int N = qp->N, k, a, ls, s;
+    int N = qp->N, k, a, s;
     project(qp, st);
-    simulate(qp, st, dx0);
+    for (k = 0; k < N; ++k)
+        for (a = 0; a < NU; ++a) {
+            tavn_qp_stage *c = &st[k];
+            c->act[a] = c->du[a] <= c->lb[a] ? -1 : (c->du[a] >= c->ub[a] ? 1 : 0);
+        }
     while (1) {
-        double J0, res = 0.0, slope;
-        gradient(qp, st);
-        for (k = 0; k < N; ++k) {
-            tavn_qp_stage *c = &st[k];
-            for (a = 0; a < NU; ++a) {
-                double step = c->du[a] - clampd(c->du[a] - c->g[a] / c->R[a + NU * a], c->lb[a], c->ub[a]);
-                if (fabs(step) > res) res = fabs(step);
-            }
-        }
-        /* epsilon-binding set (Bertsekas): within eps = min(res, 0.1 width) of a bound
-         * with the gradient pointing outward */
-        for (k = 0; k < N; ++k) {
-            tavn_qp_stage *c = &st[k];
-            for (a = 0; a < NU; ++a) {
-                double eps = 0.1 * (c->ub[a] - c->lb[a]);
-                int at_lb, at_ub;
-                if (res < eps) eps = res;
-                if (eps < BOUND_TOL) eps = BOUND_TOL;
-                at_lb = c->du[a] <= c->lb[a] + eps;
-                at_ub = c->du[a] >= c->ub[a] - eps;
-                c->act[a] = (at_lb && c->g[a] > 0.0) ? -1 : ((at_ub && c->g[a] < 0.0) ? 1 : 0);
-            }
-        }
-        if (res <= KKT_TOL) {
-            for (k = 0; k < N; ++k)
-                for (a = 0; a < NU; ++a)
-                    if (st[k].act[a]) st[k].du[a] = bound_of(&st[k], a);
-            simulate(qp, st, dx0);
-            gradient(qp, st);
-            return TAVN_OK;
-        }
-        if (qp->iter >= qp->max_iter) return TAVN_QP_MAX_ITER;
-        ++qp->iter;
-        J0 = tavn_qp_objective(qp, st);
-        for (k = 0; k < N; ++k)
-            for (a = 0; a < NU; ++a) st[k].du_old[a] = st[k].du[a];
-        /* Newton on the free components with the binding ones held where they are,
-         * scaled gradient on the binding ones (projected onto the bounds below) */
-        for (k = 0; k < N; ++k)
-            for (a = 0; a < NU; ++a) st[k].fix[a] = st[k].du[a];
-        s = factor(qp, st, 1);
-        qp->factored = 0;
-        if (s) return s;
-        forward(qp, st, dx0, 0);
-        slope = 0.0;
-        for (k = 0; k < N; ++k)
-            for (a = 0; a < NU; ++a)
-                st[k].d[a] = st[k].act[a] ? -st[k].g[a] / st[k].R[a + NU * a]
-                                          : st[k].du[a] - st[k].du_old[a];
-        for (ls = 0; ls < 40; ++ls) {
-            double alpha = ldexp(1.0, -ls), J;
-            slope = 0.0;
-            for (k = 0; k < N; ++k)
-                for (a = 0; a < NU; ++a) {
-                    tavn_qp_stage *c = &st[k];
-                    c->du[a] = clampd(c->du_old[a] + alpha * c->d[a], c->lb[a], c->ub[a]);
-                    slope += c->g[a] * (c->du[a] - c->du_old[a]);
-                }
-            simulate(qp, st, dx0);
-            J = tavn_qp_objective(qp, st);
-            if (J <= J0 + 1e-4 * slope || fabs(J - J0) <= 1e-15 * (1.0 + fabs(J0))) break;
-        }
-        if (ls == 40) {
-            for (k = 0; k < N; ++k)
-                for (a = 0; a < NU; ++a) st[k].du[a] = st[k].du_old[a];
+        double alpha = 1.0, worst = 0.0, J0, J1;
+        int kb = -1;
+        if (qp->iter >= qp->max_iter) {
             simulate(qp, st, dx0);
             gradient(qp, st);
             return TAVN_QP_MAX_ITER;
         }
+        ++qp->iter;
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a) st[k].du_old[a] = st[k].du[a];
+        simulate(qp, st, dx0);
+        J0 = tavn_qp_objective(qp, st);
+        s = factor(qp, st, 0);
+        qp->factored = 0;
+        if (s) return s;
+        forward(qp, st, dx0, 0);
+        /* ratio test on the free components: du_old + alpha (du - du_old) */
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a) {
+                tavn_qp_stage *c = &st[k];
+                double p = c->du[a] - c->du_old[a], t;
+                if (c->act[a]) continue;
+                if (p < 0.0 && c->du[a] < c->lb[a]) {
+                    t = (c->lb[a] - c->du_old[a]) / p;
+                    if (t < alpha) { alpha = t; kb = k; }
+                } else if (p > 0.0 && c->du[a] > c->ub[a]) {
+                    t = (c->ub[a] - c->du_old[a]) / p;
+                    if (t < alpha) { alpha = t; kb = k; }
+                }
+            }
+        if (kb >= 0) {
+            /* first the projection of the face's minimiser (it may add many bounds at
+             * once); kept only when it lowers the objective */
+            for (k = 0; k < N; ++k)
+                for (a = 0; a < NU; ++a) {
+                    tavn_qp_stage *c = &st[k];
+                    c->d[a] = c->du[a];
+                    c->du[a] = clampd(c->d[a], c->lb[a], c->ub[a]);
+                }
+            simulate(qp, st, dx0);
+            J1 = tavn_qp_objective(qp, st);
+            if (J1 < J0 - 1e-14 * (1.0 + fabs(J0))) {
+                for (k = 0; k < N; ++k)
+                    for (a = 0; a < NU; ++a) {
+                        tavn_qp_stage *c = &st[k];
+                        if (c->d[a] < c->lb[a]) c->act[a] = -1;
+                        else if (c->d[a] > c->ub[a]) c->act[a] = 1;
+                    }
+                continue;
+            }
+            for (k = 0; k < N; ++k)
+                for (a = 0; a < NU; ++a) st[k].du[a] = st[k].d[a];
+            /* else move to the first blocking bound; every component blocking there (ties,
+             * e.g. all released ones that leave their bound at once) joins W */
+            double tie = alpha + 1e-12 * (1.0 + alpha);
+            if (alpha < 0.0) alpha = 0.0;
+            for (k = 0; k < N; ++k)
+                for (a = 0; a < NU; ++a) {
+                    tavn_qp_stage *c = &st[k];
+                    double p = c->du[a] - c->du_old[a];
+                    if (c->act[a]) continue;
+                    if (p < 0.0 && c->du[a] < c->lb[a] && (c->lb[a] - c->du_old[a]) / p <= tie) {
+                        c->act[a] = -1;
+                        c->du[a] = c->lb[a];
+                    } else if (p > 0.0 && c->du[a] > c->ub[a] && (c->ub[a] - c->du_old[a]) / p <= tie) {
+                        c->act[a] = 1;
+                        c->du[a] = c->ub[a];
+                    } else {
+                        c->du[a] = clampd(c->du_old[a] + alpha * p, c->lb[a], c->ub[a]);
+                    }
+                }
+            continue;
+        }
+        /* the minimiser on W: release every wrong-signed multiplier (the step to the
+         * minimiser of the larger face still descends, by convexity) */
+        duals(qp, st);
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a) {
+                tavn_qp_stage *c = &st[k];
+                double v = (double)c->act[a] * c->g[a] / sqrt(c->R[a + NU * a]);
+                if (c->act[a] && v > worst) worst = v;
+            }
+        if (worst <= BOUND_TOL) {
+            for (k = 0; k < N; ++k)
+                for (a = 0; a < NU; ++a)
+                    if (st[k].act[a]) st[k].du[a] = bound_of(&st[k], a);
+            return TAVN_OK;
+        }
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a) {
+                tavn_qp_stage *c = &st[k];
+                if ((double)c->act[a] * c->g[a] / sqrt(c->R[a + NU * a]) > BOUND_TOL) c->act[a] = 0;
+            }
     }
 }
 
@@ -679,7 +715,7 @@ static int active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
         if (seen) {
             if (qp->terminal) return CYCLE;
             qp->fallback = 1;
-            s = projected_newton(qp, st, dx0);
+            s = primal_active_set(qp, st, dx0);
             qp->factored = 0;
             if (s == TAVN_OK || s == TAVN_QP_MAX_ITER) {
                 int c = check_solution(qp, st);
@@ -693,79 +729,117 @@ static int active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     return check_solution(qp, st);
 }
 
-/* Terminal mode, robust path: maximise the concave dual d(nu) of the box QP whose
- * terminal cost carries nu (each inner solve has no terminal constraint), by Newton
- * steps Y_N dnu = c - dx_N (Y_N of the inner solution's active set, regularised when
- * singular) with an Armijo search on d. */
-/* Inner problem of dual_newton: the box QP with terminal cost q_N + nu; *dual = d(nu). */
-static int inner(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, const double *qN,
-                 const double *nu, double *dual)
+/* Terminal mode, robust path: the method of multipliers on dx_N = c.  Each inner
+ * problem is the box QP without the equality, with the terminal cost
+ * ½dx_NᵀQ_N dx_N + q_Nᵀdx_N + νᵀ(dx_N − c) + ½ρ|dx_N − c|², solved by the active-set
+ * iterations (projected Newton on cycling) warm-started from the previous inner active
+ * set; then ν += ρ(dx_N − c), and ρ grows tenfold whenever the residual did not fall by
+ * a factor of 4.  Unlike Newton ascent on the dual of ν this needs no invertible
+ * d dx_N/dν (many clamped inputs, strong cross terms).  Whenever the inner active set
+ * repeats, the exact terminal-mode solve of that set is tried: it ends the loop when
+ * its bounds and multipliers are consistent, so the result is exact, not a penalty
+ * approximation.  An unreachable c shows as a residual that ρ at its cap cannot reduce. */
+#define ALM_OUTER 60
+#define ALM_RHO_MAX 1e12   /* times the initial ρ */
+
+/* Inner problem: Q_N + ρI, q_N + ν − ρc.  The first one starts the primal-dual
+ * iterations from the active set of st[]; later ones (a small change of ν, ρ) the primal
+ * active set from the previous inner solution, which is feasible and nearly optimal. */
+static int inner(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, const double *QN,
+                 const double *qN, const double *nu, double rho, int first)
 {
     int i, s;
-    for (i = 0; i < NX; ++i) st[qp->N].q[i] = qN[i] + nu[i];
+    tavn_qp_stage *t = &st[qp->N];
+    for (i = 0; i < NX * NX; ++i) t->Q[i] = QN[i];
+    for (i = 0; i < NX; ++i) {
+        t->Q[i + NX * i] += rho;
+        t->q[i] = qN[i] + nu[i] - rho * qp->c[i];
+    }
     qp->terminal = 0;
     qp->factored = 0;
     qp->iter = 0;
-    s = active_set(qp, st, dx0);
+    s = first ? active_set(qp, st, dx0) : primal_active_set(qp, st, dx0);
+    if (s == TAVN_OK || s == TAVN_QP_MAX_ITER) {
+        int c = check_solution(qp, st);
+        if (c) s = c;
+    }
     qp->terminal = 1;
-    *dual = tavn_qp_objective(qp, st);
-    for (i = 0; i < NX; ++i) *dual -= nu[i] * qp->c[i];
     return s;
+}
+
+/* Exact terminal-mode solve for the current active set; OK only when the set is optimal
+ * (no bound violated, no wrong-signed multiplier).  Leaves act[] as the update proposes. */
+static int exact_finish(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, const double *QN,
+                        const double *qN)
+{
+    int i, s;
+    tavn_qp_stage *t = &st[qp->N];
+    for (i = 0; i < NX * NX; ++i) t->Q[i] = QN[i];
+    for (i = 0; i < NX; ++i) t->q[i] = qN[i];
+    s = factor(qp, st, 0);
+    qp->factored = 0;
+    if (s) return s;
+    solve_fixed(qp, st, dx0);
+    if (update_active(qp, st) != 0) return CYCLE;
+    return check_solution(qp, st);
 }
 
 static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
-    int N = qp->N, i, outer, s, ls;
-    double qN[NX], nu[NX], r[NX], dnu[NX], trial[NX], d0, d1, scale = 1.0;
+    int N = qp->N, i, outer, s = TAVN_OK, total = 0;
+    double QN[NX * NX], qN[NX], nu[NX], rho = 0.0, rho0, rn = 0.0, rn_prev = HUGE_VAL, scale = 1.0;
+    unsigned long long h, h_prev = 0;
+    for (i = 0; i < NX * NX; ++i) QN[i] = st[N].Q[i];
     for (i = 0; i < NX; ++i) {
         qN[i] = st[N].q[i];
         nu[i] = 0.0;
         if (fabs(qp->c[i]) > scale) scale = fabs(qp->c[i]);
     }
-    s = inner(qp, st, dx0, qN, nu, &d0);
-    for (outer = 0; s == TAVN_OK; ++outer) {
-        double rn = 0.0, slope = 0.0, big = 0.0;
-        for (i = 0; i < NX; ++i) {
-            r[i] = qp->c[i] - st[N].dx[i];
-            if (fabs(r[i]) > rn) rn = fabs(r[i]);
-        }
-        if (rn <= 1e-11 * scale) break;
-        if (outer >= 4 * qp->max_iter) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
-        /* Y_N = d dx_N / d nu of the current active set, regularised if singular */
-        for (i = 0; i < NX; ++i) st[N].q[i] = qN[i];
-        s = tavn_qp_factor(qp, st);
-        if (s == TAVN_QP_TERMINAL_SINGULAR) {
-            for (i = 0; i < NX * NX; ++i) {
-                qp->M[i] = st[N].Y[i];
-                if (fabs(qp->M[i]) > big) big = fabs(qp->M[i]);
+    /* ρ from the scale of d dx_N/dν = Y_N (last terminal factorisation): ρ|Y_N| ~ 1e3 */
+    for (i = 0; i < NX; ++i) rho -= st[N].Y[i + NX * i];
+    rho /= NX;
+    rho = (rho > 0.0 && rho - rho == 0.0) ? 1e3 / rho : 1e3;
+    rho0 = rho;
+    for (outer = 0; outer < ALM_OUTER; ++outer) {
+        s = inner(qp, st, dx0, QN, qN, nu, rho, outer == 0);
+        total += qp->iter;
+        if (s != TAVN_OK && s != TAVN_QP_MAX_ITER) break;
+        rn = 0.0;
+        for (i = 0; i < NX; ++i)
+            if (fabs(st[N].dx[i] - qp->c[i]) > rn) rn = fabs(st[N].dx[i] - qp->c[i]);
+        /* the inner λ_N = Q_N dx_N + q_N + ν + ρ(dx_N − c): the updated multiplier */
+        for (i = 0; i < NX; ++i) nu[i] += rho * (st[N].dx[i] - qp->c[i]);
+        if (s == TAVN_OK && rn <= 1e-11 * scale) break;
+        h = act_hash(qp, st);
+        if (s == TAVN_OK && outer > 0 && h == h_prev) {
+            qp->terminal = 1;
+            s = exact_finish(qp, st, dx0, QN, qN);
+            if (s == TAVN_OK) {
+                for (i = 0; i < NX; ++i) nu[i] = qp->nu[i];
+                rn = 0.0;
+                break;
             }
-            for (i = 0; i < NX; ++i) qp->M[i + NX * i] -= 1e-9 * (big > 0.0 ? big : 1.0);
-            s = lu_factor(qp->M, qp->piv);
+            if (s != CYCLE && s != TAVN_QP_TERMINAL_SINGULAR) break;
+            s = TAVN_OK;
         }
-        if (s) break;
-        for (i = 0; i < NX; ++i) dnu[i] = r[i];
-        lu_solve(qp->M, qp->piv, dnu);
-        for (i = 0; i < NX; ++i) slope -= r[i] * dnu[i];   /* grad d = dx_N - c = -r */
-        if (!(slope > 0.0)) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
-        for (ls = 0; ls < 30; ++ls) {
-            double alpha = ldexp(1.0, -ls);
-            for (i = 0; i < NX; ++i) trial[i] = nu[i] + alpha * dnu[i];
-            s = inner(qp, st, dx0, qN, trial, &d1);
-            if (s) break;
-            if (d1 >= d0 + 1e-4 * alpha * slope || fabs(d1 - d0) <= 1e-14 * (1.0 + fabs(d0))) break;
+        h_prev = h;
+        if (rn > 0.25 * rn_prev && rn > 1e-11 * scale) {
+            if (rho >= ALM_RHO_MAX * rho0) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
+            rho *= 10.0;
         }
-        if (s) break;
-        if (ls == 30) { s = TAVN_QP_TERMINAL_SINGULAR; break; }
-        for (i = 0; i < NX; ++i) nu[i] = trial[i];
-        d0 = d1;
+        rn_prev = rn;
     }
-    /* lam_N of the last inner solve already includes nu: the original problem's multiplier */
+    if (outer == ALM_OUTER) s = TAVN_QP_TERMINAL_SINGULAR;
+    if (s == TAVN_OK && rn > 1e-11 * scale) s = TAVN_QP_TERMINAL_SINGULAR;
+    for (i = 0; i < NX * NX; ++i) st[N].Q[i] = QN[i];
     for (i = 0; i < NX; ++i) {
         st[N].q[i] = qN[i];
         qp->nu[i] = nu[i];
     }
+    qp->terminal = 1;
     qp->factored = 0;
     qp->fallback = 2;
+    qp->iter = total;
     if (s == TAVN_QP_MAX_ITER) s = TAVN_QP_TERMINAL_SINGULAR;
     return s ? s : check_solution(qp, st);
 }
