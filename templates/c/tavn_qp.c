@@ -183,8 +183,8 @@ static int backward_stage(const tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_sta
             const double bv = B[r + NX * a];
             for (j = 0; j < NX; ++j) c[j] += bv * PAt[r][j];
             for (j = 0; j < NU; ++j) g[j] += bv * PBt[r][j];
-            v += bv * w[r];
         }
+        for (l = 0; l < NX; ++l) v += B[l + NX * a] * w[l];
         for (j = 0; j < NX; ++j) Sr[a][j] = c[j];
         for (j = 0; j < NU; ++j) G[a + NU * j] = g[j];
         gu[a] = v;
@@ -247,11 +247,10 @@ static int backward_stage(const tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_sta
             s->P[j + NX * i] = v;
         }
     }
-    /* p = q + Aᵀw + Sᵀk */
+    /* p = q + Aᵀw + Sᵀk (dense dots of contiguous columns: cheaper than gathers) */
     for (i = 0; i < NX; ++i) {
-        const unsigned char *rows = qp->a_row + NX * i;
         double v = s->q[i];
-        for (t = 0; t < qp->a_nz[i]; ++t) v += A[rows[t] + NX * i] * w[rows[t]];
+        for (l = 0; l < NX; ++l) v += A[l + NX * i] * w[l];
         for (a = 0; a < NU; ++a) v += S[a + NU * i] * s->k[a];
         s->p[i] = v;
     }
@@ -377,7 +376,7 @@ int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
 /* dx, du from dx0 with du = K dx + k + Kn nu (nu used when use_nu). */
 static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_nu)
 {
-    int N = qp->N, i, l, a, k, t;
+    int N = qp->N, i, l, a, k;
     for (i = 0; i < NX; ++i) st[0].dx[i] = dx0[i];
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &st[k];
@@ -389,17 +388,16 @@ static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_n
             for (l = 0; l < NX; ++l)
                 for (a = 0; a < NU; ++a) du[a] += c->Kn[a + NU * l] * qp->nu[l];
         for (a = 0; a < NU; ++a) c->du[a] = du[a];
-        /* dx_{k+1} = b + A dx + B du over the structural non-zeros */
+        /* dx_{k+1} = b + A dx + B du: dense axpys of contiguous columns (cheaper here than
+         * scattering the structural non-zeros) */
         for (i = 0; i < NX; ++i) xn[i] = c->b[i];
         for (l = 0; l < NX; ++l) {
-            const unsigned char *rows = qp->a_row + NX * l;
             const double v = c->dx[l];
-            for (t = 0; t < qp->a_nz[l]; ++t) xn[rows[t]] += c->A[rows[t] + NX * l] * v;
+            for (i = 0; i < NX; ++i) xn[i] += c->A[i + NX * l] * v;
         }
         for (a = 0; a < NU; ++a) {
-            const unsigned char *rows = qp->b_row + NX * a;
             const double v = du[a];
-            for (t = 0; t < qp->b_nz[a]; ++t) xn[rows[t]] += c->B[rows[t] + NX * a] * v;
+            for (i = 0; i < NX; ++i) xn[i] += c->B[i + NX * a] * v;
         }
     }
 }
@@ -407,7 +405,7 @@ static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_n
 /* lam_k = P_k dx_k + p_k (+ Pi_k nu) and g_k = R du + r + Bᵀlam_{k+1}. */
 static void duals(tavn_qp *qp, tavn_qp_stage *st)
 {
-    int N = qp->N, i, l, a, k, t;
+    int N = qp->N, i, l, a, k;
     for (k = 0; k <= N; ++k) {
         tavn_qp_stage *c = &st[k];
         for (i = 0; i < NX; ++i) {
@@ -421,11 +419,10 @@ static void duals(tavn_qp *qp, tavn_qp_stage *st)
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &st[k];
         for (a = 0; a < NU; ++a) {
-            const unsigned char *rows = qp->b_row + NX * a;
             double v = c->r[a];
             for (l = 0; l < NU; ++l) v += c->R[a + NU * l] * c->du[l];
             for (l = 0; l < NX; ++l) v += c->S[a + NU * l] * c->dx[l];
-            for (t = 0; t < qp->b_nz[a]; ++t) v += c->B[rows[t] + NX * a] * st[k + 1].lam[rows[t]];
+            for (l = 0; l < NX; ++l) v += c->B[l + NX * a] * st[k + 1].lam[l];
             c->g[a] = v;
         }
     }

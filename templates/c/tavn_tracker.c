@@ -22,6 +22,20 @@ static int finite_vec(const double *v, int n)
     return 1;
 }
 
+/* 1 when every v[i] is finite: v * 0 is 0 for finite v, NaN for inf and NaN (independent
+ * accumulators, no early exit: cheap for the model's outputs) */
+static int finite_block(const double *v, int n)
+{
+    double z0 = 0.0, z1 = 0.0;
+    int i;
+    for (i = 0; i + 2 <= n; i += 2) {
+        z0 += v[i] * 0.0;
+        z1 += v[i + 1] * 0.0;
+    }
+    if (i < n) z0 += v[i] * 0.0;
+    return z0 + z1 == 0.0;
+}
+
 /* 0 ok, else the status for a non-finite or oversized input */
 static int check_input(const double *v, int n)
 {
@@ -205,7 +219,7 @@ int tavn_tracker_preparation(tavn_tracker *t)
             if (c->lb[i] > 0.0) c->lb[i] = 0.0;
             if (c->ub[i] < 0.0) c->ub[i] = 0.0;
         }
-        if (!finite_vec(c->A, NX * NX) || !finite_vec(c->B, NX * NU) || !finite_vec(c->b, NX))
+        if (!finite_block(c->A, NX * NX) || !finite_block(c->B, NX * NU) || !finite_block(c->b, NX))
             return TAVN_NONFINITE_RESULT;
     }
     s = tavn_qp_factor(&t->qp, t->st);
