@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -391,7 +392,9 @@ class Planner:
         x0 = _vec(x0, self.nx, "x0")
         xg = _vec(x_goal, self.nx, "x_goal")
         tw = _vec(target_w, 3, "target_w")
+        t0 = time.perf_counter_ns()
         s = self._f["solve"](self._p, _ptr(x0), _ptr(xg), _ptr(tw), float(t_f))
+        self.last_solve_ns = time.perf_counter_ns() - t0   # the C call alone (bench)
         X = np.empty((self.N + 1, self.nx))
         U = np.empty((self.N, self.nu))
         x = np.empty(self.nx)

@@ -11,9 +11,9 @@ from tavn_gen.config import load_config
 from tavn_gen.scenario import load_scenario
 
 
-def _run(*args):
+def _run(*args, env=None):
     return subprocess.run([sys.executable, "-m", "tavn_gen.cli", "plan", *args],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120, env=env)
 
 
 def _check_common(doc, cfg, tf):
@@ -47,7 +47,7 @@ def _check_common(doc, cfg, tf):
 def test_plan_ovs_end_to_end(tmp_path):
     cfg = load_config("neo")
     out, png = tmp_path / "plan.json", tmp_path / "plan.png"
-    r = _run("--tf", "7.5", "--out", str(out), "--plot", str(png))
+    r = _run("--tf", "7.5", "--solver", "ipopt", "--out", str(out), "--plot", str(png))
     assert r.returncode == 0, r.stderr
     assert "Solve_Succeeded" in r.stdout
     doc = json.loads(out.read_text())
@@ -64,6 +64,54 @@ def test_plan_ovs_end_to_end(tmp_path):
     assert doc["summary"]["avg_px"] < doc["baseline"]["avg_px"]
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 20000
+
+
+def _check_dynamics(cfg, x, u, tf):
+    h = tf / cfg.planner.N
+    d = max(np.abs(reference.rk4(cfg, x[k], u[k], np.zeros(3), h, cfg.planner.rk4_substeps)
+                   - x[k + 1]).max() for k in range(len(u)))
+    assert d <= 1e-8
+
+
+@pytest.mark.compiler
+def test_plan_ovs_c_planner_is_the_default(tmp_path):
+    """Without --solver the generated C planner plans; same objective as IPOPT on the same NLP."""
+    from tavn_gen.planner import solve_ovs
+    cfg = load_config("neo")
+    out = tmp_path / "plan.json"
+    r = _run("--tf", "6.6", "--seed", "4", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "note" not in r.stderr
+    doc = json.loads(out.read_text())
+    assert doc["method"] == "ovs"
+    sv = doc["solver"]
+    assert sv["name"] == "c" and sv["success"] and sv["status"] == "success"
+    assert "note" not in sv and not sv["fallback_used"]
+    assert 0 < sv["iterations"] <= cfg.planner.max_iter and 0 < sv["solve_time_s"] < 1.0
+    t, x, u = _check_common(doc, cfg, 6.6)
+    _check_dynamics(cfg, x, u, 6.6)
+    assert np.all(u >= cfg.u_min) and np.all(u <= cfg.u_max)
+    xg, P = load_scenario("paper-sim").goal(cfg, np.random.default_rng(4))
+    ref = solve_ovs(cfg, load_scenario("paper-sim").x0, xg, P, 6.6)
+    assert ref.success
+    assert sv["objective"] == pytest.approx(ref.objective, rel=1e-6)
+    assert doc["summary"]["avg_px"] < doc["baseline"]["avg_px"]
+
+
+def test_plan_falls_back_to_ipopt_without_a_compiler(tmp_path):
+    """No make/compiler on PATH: IPOPT solves, and the plan and stderr say why."""
+    import os
+    cfg = load_config("neo")
+    out = tmp_path / "plan.json"
+    env = dict(os.environ, PATH=str(tmp_path / "empty"), TAVN_GEN_CACHE=str(tmp_path / "cache"))
+    r = _run("--tf", "7.5", "--out", str(out), env=env)
+    assert r.returncode == 0, r.stderr
+    assert "note: C planner unavailable" in r.stderr and "IPOPT" in r.stderr
+    doc = json.loads(out.read_text())
+    sv = doc["solver"]
+    assert sv["name"] == "ipopt" and sv["success"] and "C planner unavailable" in sv["note"]
+    t, x, u = _check_common(doc, cfg, 7.5)
+    _check_dynamics(cfg, x, u, 7.5)
 
 
 def test_plan_pbvs_with_seed(tmp_path):
@@ -88,6 +136,7 @@ def test_plan_pbvs_with_seed(tmp_path):
     (["--tf", "nan"], 2, ["--tf"]),
     (["--tf", "5", "--scenario", "no-such"], 2, ["scenario", "no-such"]),
     (["--tf", "5", "--method", "ibvs"], 2, ["--method", "ibvs"]),
+    (["--tf", "5", "--solver", "acados"], 2, ["--solver", "acados"]),
 ])
 def test_plan_bad_arguments(tmp_path, args, code, words):
     r = _run(*args, "--out", str(tmp_path / "x.json"))

@@ -1,7 +1,9 @@
 """``tavn-gen plan``: compute an OVS (or PBVS) trajectory for a scenario and write it as JSON.
 
-The OVS solver is chosen in one place, :func:`solve_plan`: IPOPT today; the generated C
-planner becomes the default there, with IPOPT as its fallback.
+The OVS solver is chosen in one place, :func:`solve_plan`: the generated C planner by
+default (the default generated library, built/loaded like ``tavn-gen fly`` does), IPOPT on
+the same NLP with ``--solver ipopt``, and IPOPT as the fallback, with a note in the plan's
+``solver.note``, when no compiler or library is available or the C solve fails.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import numpy as np
 
 from ..config import ConfigError, load_config
 from ..pbvs import interpolate
-from ..planner import PlanResult, pixel_errors, solve_ovs
+from ..planner import PlanResult, pixel_errors, solve_ovs, solve_ovs_c
 from ..scenario import load_scenario
 
 TF_MAX = 1000.0
@@ -32,20 +34,61 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="perturb the detected goal with the scenario's detection noise "
                         "(default: the noise-free goal)")
+    p.add_argument("--solver", choices=("c", "ipopt"), default="c",
+                   help="OVS solver: c, the generated C planner (default; IPOPT when it is "
+                        "unavailable), or ipopt")
     p.add_argument("--out", required=True, metavar="plan.json", help="output JSON file")
     p.add_argument("--plot", default=None, metavar="plan.png", help="also write a figure")
 
 
-def solve_plan(cfg, x0, x_goal, target_world, t_f) -> PlanResult:
-    """The OVS solver used by the command (the one place to plug in the C planner)."""
-    return solve_ovs(cfg, x0, x_goal, target_world, t_f)
+_PLANNERS: dict = {}
+
+
+def c_planner(cfg):
+    """The generated C planner for ``cfg`` (library built if needed, as for a flight)."""
+    key = cfg.hash()
+    if key not in _PLANNERS:
+        from ..binding import Library, Planner
+        from ..flight import library_path
+        _PLANNERS[key] = Planner(Library(library_path(cfg)))
+    return _PLANNERS[key]
+
+
+def solve_plan(cfg, x0, x_goal, target_world, t_f, solver: str = "c"
+               ) -> tuple[PlanResult, str]:
+    """(result, note): the OVS solver used by the command (the one place that picks it).
+
+    ``solver`` "c": the generated C planner, cold started; when the library cannot be
+    built or loaded (no compiler), or the C solve fails, IPOPT on the same NLP, and
+    ``note`` says why.  ``solver`` "ipopt": IPOPT alone.
+    """
+    if solver not in ("c", "ipopt"):
+        raise ConfigError(f"solver {solver!r}: allowed 'c' or 'ipopt'")
+    note = ""
+    if solver == "c":
+        from ..binding import TrackerError
+        try:
+            planner = c_planner(cfg)
+        except (OSError, RuntimeError) as e:
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            note = f"C planner unavailable ({first}); solved with IPOPT"
+        else:
+            try:
+                r = solve_ovs_c(planner, cfg, x0, x_goal, target_world, t_f)
+            except TrackerError as e:
+                note = f"C planner: {e}; solved with IPOPT"
+            else:
+                if r.success:
+                    return r, ""
+                note = f"C planner: {r.status}; solved with IPOPT"
+    return solve_ovs(cfg, x0, x_goal, target_world, t_f), note
 
 
 def _list(a):
     return np.asarray(a, float).tolist()
 
 
-def build_document(cfg, scen, method: str, t_f: float, seed=None):
+def build_document(cfg, scen, method: str, t_f: float, seed=None, solver: str = "c"):
     """(document dict, ok flag) of one plan; see ``tavn-gen plan --help``."""
     rng = None if seed is None else np.random.default_rng(seed)
     x_goal, P = scen.goal(cfg, rng)
@@ -55,7 +98,7 @@ def build_document(cfg, scen, method: str, t_f: float, seed=None):
     ok = True
     baseline = None
     if method == "ovs":
-        r = solve_plan(cfg, x0, x_goal, P, t_f)
+        r, note = solve_plan(cfg, x0, x_goal, P, t_f, solver)
         ok = r.success
         traj = r.trajectory if r.success else r.fallback
         solver = {"name": r.solver, "status": r.status, "success": r.success,
@@ -63,6 +106,8 @@ def build_document(cfg, scen, method: str, t_f: float, seed=None):
                   "objective": r.objective, "cost_terms": r.cost_terms,
                   "constraint_violation": r.constraint_violation, "kkt": r.kkt,
                   "fallback_used": not r.success}
+        if note:
+            solver["note"] = note
         be = pixel_errors(cfg, pbvs, P)
         bn = np.linalg.norm(be, axis=1)
         baseline = {"method": "pbvs", "x": _list(pbvs.x), "pixel_error": _list(be),
@@ -115,12 +160,14 @@ def run(args) -> int:
         raise ConfigError(f"--plot {args.plot!r}: directory does not exist")
     cfg = load_config(args.config)
     scen = load_scenario(args.scenario)
-    doc, ok = build_document(cfg, scen, args.method, float(tf), args.seed)
+    doc, ok = build_document(cfg, scen, args.method, float(tf), args.seed, args.solver)
     out.write_text(json.dumps(doc, indent=1) + "\n")
     if args.plot is not None:
         from ..plots import plot_plan
         plot_plan(doc, args.plot)
     s, sv = doc["summary"], doc["solver"]
+    if sv.get("note"):
+        print(f"tavn-gen plan: note: {sv['note']}", file=sys.stderr)
     print(f"{doc['method']} t_f={tf:g}s: {sv['name']} {sv['status']} "
           f"({sv['iterations']} it, {sv['solve_time_s'] * 1e3:.0f} ms); pixel error avg "
           f"{s['avg_px']:.1f} px, max {s['max_px']:.1f} px -> {out}")
