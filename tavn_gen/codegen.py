@@ -20,6 +20,7 @@ import casadi as ca
 import jinja2
 
 from . import __version__, model
+from .observer import observer_params
 from .config import CONTROL_ORDER, NU, NX, STATE_ORDER, Config
 
 # (template, output name with the literal prefix tavn_ substituted)
@@ -27,6 +28,7 @@ TEMPLATES = (
     ("tavn_config.h.j2", "tavn_config.h"),
     ("tavn_tracker_params.h.j2", "tavn_tracker_params.h"),
     ("tavn_planner_params.h.j2", "tavn_planner_params.h"),
+    ("tavn_observer_params.h.j2", "tavn_observer_params.h"),
     ("Makefile.j2", "Makefile"),
     ("README.md.j2", "README.md"),
 )
@@ -167,6 +169,7 @@ def render(cfg: Config) -> dict:
         "g": repr(float(cfg.model.g)), "dt": repr(float(cfg.tracker.dt)),
         "A_nz": ", ".join(map(str, tracker_structure(cfg)[0])),
         "B_nz": ", ".join(map(str, tracker_structure(cfg)[1])),
+        "observer_params": _floats(observer_params(cfg).values()),
         "pl": cfg.planner, "pl_Q": _floats(cfg.planner.Q), "pl_R": _floats(cfg.planner.R),
         "pl_u_ref": _floats(cfg.planner.u_ref), "pl_pixel": _floats(cfg.planner.pixel_target),
         "pl_tol": repr(float(cfg.planner.tol)), "pl_tf_max": repr(PLANNER_TF_MAX),

@@ -117,3 +117,24 @@ def test_api_errors(cfg, libpath):
         c.predict([0, 0, 0, 9.81])  # before reset
     names = {c.status_string(s) for s in range(6)}
     assert len(names) == 6 and "unknown" in c.status_string(99)
+
+
+@pytest.mark.compiler
+def test_generated_default_params_match_config(cfg, neo_build, tmp_path):
+    """tavn_observer_params.h carries the config's observer parameters, in field order."""
+    import subprocess
+    src = tmp_path / "p.c"
+    src.write_text('#include <stdio.h>\n#include "tavn_observer_params.h"\nint main(void) {\n'
+                   '    const tavn_observer_params *p = &tavn_observer_default_params;\n'
+                   '    tavn_observer o;\n    if (tavn_observer_init(&o, p)) return 1;\n'
+                   '    printf("%.17g %.17g %.17g %.17g %.17g %.17g %.17g %.17g %.17g %.17g %.17g\\n",'
+                   ' p->dt, p->g, p->drag_kd, p->q_vel, p->q_force, p->r_pos, p->r_vel,'
+                   ' p->init_std_pos, p->init_std_vel, p->init_std_force, p->f_max);\n'
+                   '    return 0;\n}\n')
+    exe = tmp_path / "p"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
+                    "-I", str(neo_build), str(src), str(neo_build / "libtavn.a"), "-lm",
+                    "-o", str(exe)], check=True)
+    out = [float(v) for v in subprocess.run([str(exe)], capture_output=True, text=True,
+                                            check=True).stdout.split()]
+    assert out == list(observer_params(cfg).values())
