@@ -142,6 +142,28 @@ class _PeerC:
         return s, {n: self.outs[i].copy() for i, n in enumerate(self.names_out)}, self.ns[0]
 
 
+def _stage_only_text(cfg, folder: Path) -> int:
+    """Text bytes of the tracker's stage function compiled alone (the share of the model
+    object the tracker links; the library's model object also holds the planner's)."""
+    f = codegen.model_functions(cfg)[0]
+    cg = ca.CodeGenerator("stage_only.c", {"casadi_real": "double", "casadi_int": "long long int",
+                                           "prefix": f"{cfg.prefix}_so_"})
+    cg.add(f)
+    cg.generate(str(folder) + "/")
+    obj = folder / "stage_only.o"
+    subprocess.run(["gcc", "-std=c99", "-O3", "-fPIC", "-c", str(folder / "stage_only.c"), "-o", str(obj)],
+                   check=True, capture_output=True)
+    out = subprocess.run(["size", str(obj)], capture_output=True, text=True, check=True).stdout
+    return int(out.splitlines()[1].split()[0])
+
+
+def _text(size_out: str, name: str) -> int:
+    for line in size_out.splitlines()[1:]:
+        if line.split()[-1].endswith("/" + name):
+            return int(line.split()[0])
+    return 0
+
+
 def _stats(ns):
     a = np.asarray(ns, float) / 1e3
     return np.median(a), np.percentile(a, 99), a.max()
@@ -243,6 +265,7 @@ def run(args) -> int:
         size_out = subprocess.run(["size"] + sorted(str(o) for o in folder.glob(f"{p}_*.o")),
                                   capture_output=True, text=True, check=True).stdout
         t_sizeof = Tracker(L).sizeof
+        stage_text = _stage_only_text(cfg, folder)
     s_step, s_fb, s_prep, s_peer = (_stats(rec["step"]), _stats(rec["fb"]), _stats(rec["prep"]),
                                     _stats(peer_ns))
     n_bad = sum(1 for s in rec["status"] if s != 0)
@@ -261,6 +284,9 @@ def run(args) -> int:
     print(f"final position error: tracker {np.linalg.norm(x_end[:3] - reference_at(steps * 0.01)[:3]):.3f} m, "
           f"peer {np.linalg.norm(x_peer[:3] - reference_at(steps * 0.01)[:3]):.3f} m")
     print(f"sizeof({p}_tracker) = {t_sizeof} bytes")
+    own = sum(_text(size_out, f"{p}_{n}.o") for n in ("tracker", "qp", "status"))
+    print(f"tracker code (text): {p}_tracker.o + {p}_qp.o + {p}_status.o = {own} bytes, "
+          f"its stage function compiled alone {stage_text} bytes; total {own + stage_text} bytes")
     print("object code (size):")
     for line in size_out.splitlines():
         print("  " + line.replace(str(folder) + "/", ""))
