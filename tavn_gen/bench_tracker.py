@@ -201,7 +201,7 @@ def run(args) -> int:
         for f in (step_fn, split_fn, H.bench_casadi):
             f.restype = ctypes.c_int
         ns = (ctypes.c_longlong * 2)()
-        rec = {"step": [], "prep": [], "fb": [], "status": []}
+        rec = {"step": [], "prep": [], "fb": [], "status": [], "qp_iter": []}
 
         def tracker_control(split):
             t = Tracker(L)
@@ -216,6 +216,7 @@ def run(args) -> int:
                     s = split_fn(t.handle, xc.ctypes.data_as(_D), u0.ctypes.data_as(_D), ns)
                     rec["prep"].append(ns[0])
                     rec["fb"].append(ns[1])
+                    rec["qp_iter"].append(t.qp_info()[0])   # untimed (not in the step flight)
                 else:
                     s = step_fn(t.handle, xc.ctypes.data_as(_D), u0.ctypes.data_as(_D), ns)
                     rec["step"].append(ns[0])
@@ -280,6 +281,13 @@ def run(args) -> int:
           f"peer / feedback: {s_peer[0] / s_fb[0]:.1f}x")
     print(f"same problem: first-step u0 of tracker and peer (identical start) differ by "
           f"{np.abs(rec['u_first'] - state.get('u_first', np.nan)).max():.1e}")
+    it = np.asarray(rec["qp_iter"])
+    split = np.asarray(rec["prep"], float) + np.asarray(rec["fb"], float)
+    slow = split >= np.percentile(split, 99)
+    print(f"QP active-set iterations (= factorisations after the first) per step "
+          f"(preparation + feedback flight): "
+          f"{', '.join(f'{n}: {c}' for n, c in zip(*np.unique(it, return_counts=True)))}; "
+          f"mean {it[slow].mean():.1f} in its steps at or above the p99")
     print(f"tracker non-zero statuses: {n_bad} of {2 * steps}; peer failures: {peer_fail}")
     print(f"final position error: tracker {np.linalg.norm(x_end[:3] - reference_at(steps * 0.01)[:3]):.3f} m, "
           f"peer {np.linalg.norm(x_peer[:3] - reference_at(steps * 0.01)[:3]):.3f} m")
