@@ -75,11 +75,21 @@ def model_functions(cfg: Config) -> list:
     ]
 
 
-def tracker_structure(cfg: Config) -> tuple:
-    """Column-major 0/1 masks of the structural non-zeros of the tracker's A and B."""
-    f = model.stage_sensitivities(cfg, cfg.tracker.rk4_substeps, cfg.tracker.dt)
+def jacobian_structure(f: ca.Function) -> tuple:
+    """Column-major 0/1 masks of the structural non-zeros of a stage function's A and B."""
     return tuple(ca.DM.ones(f.sparsity_out(i)).full().ravel(order="F").astype(int).tolist()
                  for i in (1, 2))
+
+
+def tracker_structure(cfg: Config) -> tuple:
+    """Structural non-zeros of the tracker's A and B (one RK4 interval of dt)."""
+    return jacobian_structure(model.stage_sensitivities(cfg, cfg.tracker.rk4_substeps,
+                                                        cfg.tracker.dt))
+
+
+def planner_structure(cfg: Config) -> tuple:
+    """Structural non-zeros of the planner's A and B (the interval length is an input)."""
+    return jacobian_structure(model.stage_sensitivities(cfg, cfg.planner.rk4_substeps))
 
 
 def _generate_casadi(cfg: Config) -> dict:
@@ -169,6 +179,8 @@ def render(cfg: Config) -> dict:
         "g": repr(float(cfg.model.g)), "dt": repr(float(cfg.tracker.dt)),
         "A_nz": ", ".join(map(str, tracker_structure(cfg)[0])),
         "B_nz": ", ".join(map(str, tracker_structure(cfg)[1])),
+        "pl_A_nz": ", ".join(map(str, planner_structure(cfg)[0])),
+        "pl_B_nz": ", ".join(map(str, planner_structure(cfg)[1])),
         "observer_params": _floats(observer_params(cfg).values()),
         "pl": cfg.planner, "pl_Q": _floats(cfg.planner.Q), "pl_R": _floats(cfg.planner.R),
         "pl_u_ref": _floats(cfg.planner.u_ref), "pl_pixel": _floats(cfg.planner.pixel_target),

@@ -36,6 +36,7 @@ int tavn_planner_init(tavn_planner *p)
     if (!p) return TAVN_ERR_NULL;
     memset(p, 0, sizeof *p);
     tavn_qp_setup(&p->qp, N, TAVN_PLANNER_QP_MAX_ITER);
+    tavn_qp_set_structure(&p->qp, tavn_planner_A_nz, tavn_planner_B_nz);
     for (k = 0; k < N; ++k)
         for (i = 0; i < NU; ++i) p->u[k][i] = tavn_clampd(tavn_planner_u_ref[i],
                                                          tavn_planner_u_min[i], tavn_planner_u_max[i]);

@@ -16,6 +16,9 @@ static const double tavn_planner_pixel_target[2] = { 376.0, 240.0 };
 /* camera mount: origin in the body frame, R_BC row-major */
 static const double tavn_planner_p_cb[3] = { 0.15, 0.055, -0.06 };
 static const double tavn_planner_R_bc[9] = { 0.0, -0.3420201433256687, 0.9396926207859084, -1.0, 0.0, 0.0, 0.0, -0.9396926207859084, -0.3420201433256687 };
+/* structural non-zeros of the stage Jacobians A, B (column-major), declared to the QP */
+static const unsigned char tavn_planner_A_nz[TAVN_NX * TAVN_NX] = { 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1 };
+static const unsigned char tavn_planner_B_nz[TAVN_NX * TAVN_NU] = { 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1 };
 /* gravity (m/s^2): level-hover thrust */
 static const double tavn_planner_g = 9.81;
 

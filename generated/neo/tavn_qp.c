@@ -132,7 +132,7 @@ static void chol_solve_d(const double *L, const double *dinv, double *x)
  * contiguous columns.  With G = R + BᵀPB reduced to the free set and G~ = L Lᵀ,
  * S~ = S + BᵀPA with the clamped rows zeroed and V = L⁻¹S~: K = -L⁻ᵀV and
  * P = Q + AᵀPA - VᵀV (mirrored from its upper triangle). */
-static int backward_stage(const tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_stage *n,
+static int backward_stage(tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_stage *n,
                           int terminal, int pn)
 {
     /* row-major work arrays (Xr[a][j] = X[a, j]); PAt[l][.] = row l of PA */
@@ -255,23 +255,38 @@ static int backward_stage(const tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_sta
         s->p[i] = v;
     }
     if (terminal) {
+        /* p_k += Pi_k nu, du_k += Kn_k nu: Kn = -G~^-1 (BᵀPi_{k+1}) on the free rows,
+         * Pi_k = AᵀPi_{k+1} + SᵀKn; and Y_N = d dx_N / d nu accumulates backward as
+         * Gamma_k = Gamma_{k+1} - Knᵀ G Kn = Gamma_{k+1} - Knᵀ M (M = -BᵀPi, free rows),
+         * in qp->M, so no forward sweep is needed.  A and B enter by their non-zeros. */
         const double *Pn = n->Pi;
+        double Mf[NU][NX];
         for (j = 0; j < NX; ++j) {
+            const double *pc = Pn + NX * j;
             for (a = 0; a < NU; ++a) {
                 double v = 0.0;
-                if (!s->act[a])
-                    for (l = 0; l < NX; ++l) v -= B[l + NX * a] * Pn[l + NX * j];
-                rhs[a] = v;
+                if (!s->act[a]) {
+                    const unsigned char *rows = qp->b_row + NX * a;
+                    for (t = 0; t < qp->b_nz[a]; ++t) v -= B[rows[t] + NX * a] * pc[rows[t]];
+                }
+                Mf[a][j] = rhs[a] = v;
             }
             chol_solve(s->L, rhs);
             for (a = 0; a < NU; ++a) s->Kn[a + NU * j] = rhs[a];
             for (i = 0; i < NX; ++i) {
+                const unsigned char *rows = qp->a_row + NX * i;
                 double v = 0.0;
-                for (l = 0; l < NX; ++l) v += A[l + NX * i] * Pn[l + NX * j];
+                for (t = 0; t < qp->a_nz[i]; ++t) v += A[rows[t] + NX * i] * pc[rows[t]];
                 for (a = 0; a < NU; ++a) v += S[a + NU * i] * rhs[a];
                 s->Pi[i + NX * j] = v;
             }
         }
+        for (j = 0; j < NX; ++j)
+            for (i = 0; i < NX; ++i) {
+                double v = 0.0;
+                for (a = 0; a < NU; ++a) v += s->Kn[a + NU * i] * Mf[a][j];
+                qp->M[i + NX * j] -= v;
+            }
     }
     return TAVN_OK;
 }
@@ -334,32 +349,15 @@ static int factor(tavn_qp *qp, tavn_qp_stage *st, int pn)
             st[N].Pi[i + NX * j] = i == j ? 1.0 : 0.0;
         }
     for (i = 0; i < NX; ++i) st[N].p[i] = st[N].q[i];
+    if (qp->terminal)
+        for (i = 0; i < NX * NX; ++i) qp->M[i] = 0.0;   /* Gamma_N = 0 */
     for (k = N - 1; k >= 0; --k) {
         s = backward_stage(qp, &st[k], &st[k + 1], qp->terminal, pn);
         if (s) return s;
     }
     qp->factorizations++;
     if (qp->terminal) {
-        /* Y_0 = 0, Y_{k+1} = A Y_k + B (K Y_k + Kn) */
-        for (i = 0; i < NX * NX; ++i) st[0].Y[i] = 0.0;
-        for (k = 0; k < N; ++k) {
-            const tavn_qp_stage *c = &st[k];
-            for (j = 0; j < NX; ++j) {
-                double W[NU];
-                for (a = 0; a < NU; ++a) {
-                    double v = c->Kn[a + NU * j];
-                    for (l = 0; l < NX; ++l) v += c->K[a + NU * l] * c->Y[l + NX * j];
-                    W[a] = v;
-                }
-                for (i = 0; i < NX; ++i) {
-                    double v = 0.0;
-                    for (l = 0; l < NX; ++l) v += c->A[i + NX * l] * c->Y[l + NX * j];
-                    for (a = 0; a < NU; ++a) v += c->B[i + NX * a] * W[a];
-                    st[k + 1].Y[i + NX * j] = v;
-                }
-            }
-        }
-        for (i = 0; i < NX * NX; ++i) qp->M[i] = st[N].Y[i];
+        for (i = 0; i < NX * NX; ++i) st[N].Y[i] = qp->M[i];   /* Y_N = Gamma_0 */
         s = lu_factor(qp->M, qp->piv);
         if (s) return s;
     }
