@@ -340,7 +340,7 @@ static void lu_solve(const double *M, const int *piv, double *x)
 /* pn != 0: clamped components are fixed at st[k].fix (projected Newton), else at their bound */
 static int factor(tavn_qp *qp, tavn_qp_stage *st, int pn)
 {
-    int N, i, j, l, a, k, s;
+    int N, i, j, k, s;
     N = qp->N;
     qp->factored = 0;
     for (j = 0; j < NX; ++j)
