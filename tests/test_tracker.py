@@ -151,7 +151,7 @@ def _hover_flight(lib, x_goal, T=10.0, yaw_wrap=False, x0=None):
         if yaw_wrap:
             meas[5] = wrap_angle(meas[5])
         s, u = t.step_status(meas)
-        assert s in (0, binding.QP_MAX_ITER)    # the projected QP iterate is a valid command
+        assert s in (0, binding.QP_MAX_ITER)    # on the limit: the previous plan's input
         n_limit += s != 0
         assert np.all(u >= cfg.u_min) and np.all(u <= cfg.u_max)
         x = reference.rk4(cfg, x, u, np.zeros(3), 0.01, 1)
@@ -321,3 +321,33 @@ def test_structured_qp_equals_dense_qp(lib):
     assert np.array_equal(d["act"], s["act"]) and np.abs(d["act"]).sum() > 0
     for key in ("dx", "du", "lam", "g"):
         assert np.abs(d[key] - s[key]).max() <= 1e-12 * (1.0 + np.abs(d[key]).max())
+
+
+@pytest.mark.compiler
+def test_qp_iteration_limit_sends_the_previous_plan(tmp_path_factory):
+    """With one active-set iteration allowed, a far reference hits the limit: the command
+    is the previous plan's first input (finite, in bounds), and the plan is kept."""
+    from tavn_gen.config import default_dict, from_dict
+    d = default_dict()
+    d["tracker"]["qp_max_iter"] = 1
+    cfg1 = from_dict(d)
+    out = tmp_path_factory.mktemp("qp1")
+    codegen.generate(cfg1, out)
+    t = binding.Tracker(codegen.compile_library(out))
+    hover = np.array([0, 0, 0, cfg1.model.g])
+    x0 = np.zeros(9)
+    far = np.array([30.0, -25.0, 12.0, 0, 0, 2.5, 0, 0, 0])
+    hits = 0
+    for k in range(t.N + 1):
+        t.set_reference(k, far, hover if k < t.N else None)
+    for _ in range(30):
+        X_before, U_before = t.solution()
+        s, u0 = t.step_status(x0)
+        if s == binding.QP_MAX_ITER:
+            hits += 1
+            assert np.array_equal(u0, U_before[0])
+            X_after, U_after = t.solution()
+            assert np.array_equal(U_after, U_before) and np.array_equal(X_after, X_before)
+        assert s in (0, binding.QP_MAX_ITER)
+        assert np.all(np.isfinite(u0)) and np.all(u0 >= cfg1.u_min) and np.all(u0 <= cfg1.u_max)
+    assert hits > 0

@@ -9,11 +9,13 @@
  * solved exactly by one backward Riccati recursion on the free columns (tavn_qp_factor,
  * independent of dx_0) and a forward pass (tavn_qp_solve_factored).  The active set
  * is then updated from the bound multipliers g = R du + r + Bᵀλ_{k+1} until it no
- * longer changes.  A repeated active set (cycling) switches to projected Newton with
- * an Armijo line search; with the terminal constraint, a failed or cycling solve
- * switches to Newton ascent on the dual of nu (inner box QPs without it).
+ * longer changes.  A repeated active set (cycling) switches to a primal active-set
+ * method with projected face steps (monotone objective); with the terminal constraint,
+ * a failed or cycling solve switches to the method of multipliers on dx_N = c (inner
+ * box QPs without it), finished by an exact solve of the final active set.
  * The terminal constraint uses the affine dependence on its multiplier nu (9 extra
- * right-hand sides through both passes, then a pivoted LU of a 9x9 system).
+ * right-hand sides through the backward pass, which also accumulates dx_N/dnu, then
+ * a pivoted LU of a 9x9 system).
  *
  * Matrices are dense, column-major (M[i + rows*j]).  All memory is the caller's: an
  * array of N+1 stages (stage N holds Q_N, q_N) and a tavn_qp header.
@@ -54,7 +56,7 @@ typedef struct tavn_qp_stage {
     double Pi[TAVN_NX * TAVN_NX];
     double Kn[TAVN_NU * TAVN_NX];
     double Y[TAVN_NX * TAVN_NX];
-    /* scratch (projected Newton) */
+    /* scratch (fallback paths) */
     double du_old[TAVN_NU];
     double d[TAVN_NU];
     double fix[TAVN_NU];
@@ -69,7 +71,7 @@ typedef struct tavn_qp {
     /* statistics of the last solve */
     int iter;
     int factorizations;
-    int fallback;          /* 0 none, 1 projected Newton, 2 dual Newton on nu (terminal) */
+    int fallback;          /* 0 none, 1 primal active set (cycling), 2 multipliers on nu (terminal) */
     double nu[TAVN_NX];
     double M[TAVN_NX * TAVN_NX]; /* LU of Y_N (terminal mode) */
     int piv[TAVN_NX];

@@ -250,7 +250,12 @@ int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
         s = tavn_qp_solve_factored(&t->qp, t->st, dx0);
     }
     t->prepared = 0;
-    if (s == TAVN_OK || s == TAVN_QP_MAX_ITER) {
+    if (s == TAVN_QP_MAX_ITER) {
+        /* keep the plan and send its first input (set by fallback() above); the QP's
+         * active-set guess has moved on, so the next tick continues from it */
+        return (t->status = s);
+    }
+    if (s == TAVN_OK) {
         for (k = 0; k <= N; ++k) {
             for (i = 0; i < NX; ++i) t->x[k][i] += t->st[k].dx[i];
             if (k < N)

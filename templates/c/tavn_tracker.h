@@ -11,9 +11,9 @@
  * Callers whose tick equals TAVN_TRACKER_DT call tavn_tracker_shift() after each step.
  *
  * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
- * non-zero status u0 is finite, inside the bounds and safe: the QP's projected
- * feasible iterate on TAVN_QP_MAX_ITER, else the first input of the current (shifted
- * previous) plan, else level hover.
+ * non-zero status u0 is finite, inside the bounds and safe: the first input of the
+ * current (shifted previous) plan, which a failed solve leaves in place, else level
+ * hover.
  */
 #ifndef TAVN_TRACKER_H
 #define TAVN_TRACKER_H
@@ -45,7 +45,7 @@ int tavn_tracker_shift(tavn_tracker *t);
 int tavn_tracker_get_solution(const tavn_tracker *t, int k, double *x, double *u);
 /* Overwrite the warm start at stage k (x at k = 0..N, u at k = 0..N-1; either may be NULL). */
 int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double *u);
-/* Active-set iterations and fallback mode (0 none, 1 projected Newton, 2 dual Newton) of the last QP. */
+/* Active-set iterations and fallback mode (0 none, else the QP's fallback path) of the last QP. */
 int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback);
 int tavn_tracker_sizeof(void);
 
