@@ -240,7 +240,9 @@ def _check_list(path, value, md, kind=float):
 
 def _build(cls, data, path):
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping, got {data!r}")
+        shown = repr(data)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise ConfigError(f"{path or 'top level'}: expected a mapping of keys, got {shown}")
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.name != "source"]
     names = {f.name for f in fields}

@@ -14,6 +14,11 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ..cli import NotAvailable
+    from ..config import ConfigError
+    if args.N is not None and not 1 <= args.N <= 500:
+        raise ConfigError(f"--N = {args.N}: allowed [1, 500]")
+    if not 1 <= args.steps <= 10_000_000:
+        raise ConfigError(f"--steps = {args.steps}: allowed [1, 10000000]")
     name = f"tavn_gen.bench_{args.target}"
     try:
         mod = importlib.import_module(name)

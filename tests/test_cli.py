@@ -1,0 +1,43 @@
+"""The CLI's contract: every subcommand listed, bad arguments are one-line errors with exit 2."""
+import subprocess
+import sys
+
+import pytest
+
+COMMANDS = ("config", "identify", "build", "plan", "fly", "experiment", "bench")
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "tavn_gen.cli", *args], capture_output=True,
+                          text=True)
+
+
+def test_help_lists_every_subcommand():
+    r = _cli("--help")
+    assert r.returncode == 0
+    for c in COMMANDS:
+        assert f"\n    {c}" in r.stdout, c
+
+
+@pytest.mark.parametrize("args,words", [
+    (("bench", "tracker", "--N", "0"), ["--N", "[1, 500]"]),
+    (("bench", "planner", "--steps", "0"), ["--steps"]),
+    (("plan", "--tf", "-1", "--out", "/tmp/x.json"), ["--tf", "(0, 1000]"]),
+    (("experiment", "no-such-scenario"), ["no such file", "paper-sim"]),
+    (("build", "--config", "/no/such.yaml"), ["no such file"]),
+])
+def test_bad_arguments_exit_2_in_one_line(args, words):
+    r = _cli(*args)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1
+    for w in words:
+        assert w in lines[0]
+
+
+def test_non_mapping_yaml_is_a_short_error(tmp_path):
+    f = tmp_path / "list.yaml"
+    f.write_text("- a\n- b\n" * 200)
+    r = _cli("config", "show", "--config", str(f))
+    assert r.returncode == 2
+    assert "expected a mapping" in r.stderr and len(r.stderr) < 300
