@@ -91,21 +91,6 @@ static int chol_reduced(const double *G, const int *act, double *L)
     return TAVN_OK;
 }
 
-static void chol_solve(const double *L, double *x)
-{
-    int i, l;
-    for (i = 0; i < NU; ++i) {
-        double v = x[i];
-        for (l = 0; l < i; ++l) v -= L[i + NU * l] * x[l];
-        x[i] = v / L[i + NU * i];
-    }
-    for (i = NU - 1; i >= 0; --i) {
-        double v = x[i];
-        for (l = i + 1; l < NU; ++l) v -= L[l + NU * i] * x[l];
-        x[i] = v / L[i + NU * i];
-    }
-}
-
 static double bound_of(const tavn_qp_stage *s, int i)
 {
     return s->act[i] < 0 ? s->lb[i] : s->ub[i];
@@ -259,34 +244,66 @@ static int backward_stage(tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_stage *n,
          * Pi_k = AᵀPi_{k+1} + SᵀKn; and Y_N = d dx_N / d nu accumulates backward as
          * Gamma_k = Gamma_{k+1} - Knᵀ G Kn = Gamma_{k+1} - Knᵀ M (M = -BᵀPi, free rows),
          * in qp->M, so no forward sweep is needed.  A and B enter by their non-zeros. */
-        const double *Pn = n->Pi;
-        double Mf[NU][NX];
-        for (j = 0; j < NX; ++j) {
-            const double *pc = Pn + NX * j;
-            for (a = 0; a < NU; ++a) {
-                double v = 0.0;
-                if (!s->act[a]) {
-                    const unsigned char *rows = qp->b_row + NX * a;
-                    for (t = 0; t < qp->b_nz[a]; ++t) v -= B[rows[t] + NX * a] * pc[rows[t]];
+        const double *Pn = n->Pi;   /* row-major: row r of Pi_{k+1} is Pn + NX*r */
+        double Mf[NU][NX], Knr[NU][NX];
+        for (a = 0; a < NU; ++a) {
+            double c[NX];
+            for (j = 0; j < NX; ++j) c[j] = 0.0;
+            if (!s->act[a]) {
+                const unsigned char *rows = qp->b_row + NX * a;
+                for (t = 0; t < qp->b_nz[a]; ++t) {
+                    const double *pr = Pn + NX * rows[t], v = B[rows[t] + NX * a];
+                    for (j = 0; j < NX; ++j) c[j] -= v * pr[j];
                 }
-                Mf[a][j] = rhs[a] = v;
             }
-            chol_solve(s->L, rhs);
-            for (a = 0; a < NU; ++a) s->Kn[a + NU * j] = rhs[a];
-            for (i = 0; i < NX; ++i) {
-                const unsigned char *rows = qp->a_row + NX * i;
-                double v = 0.0;
-                for (t = 0; t < qp->a_nz[i]; ++t) v += A[rows[t] + NX * i] * pc[rows[t]];
-                for (a = 0; a < NU; ++a) v += S[a + NU * i] * rhs[a];
-                s->Pi[i + NX * j] = v;
+            for (j = 0; j < NX; ++j) Mf[a][j] = c[j];
+        }
+        /* Kn = G~^-1 Mf, all NX columns at once by rows (zero rows at the clamped ones) */
+        for (a = 0; a < NU; ++a) {
+            double c[NX];
+            for (j = 0; j < NX; ++j) c[j] = Mf[a][j];
+            for (l = 0; l < a; ++l) {
+                const double v = s->L[a + NU * l];
+                for (j = 0; j < NX; ++j) c[j] -= v * Knr[l][j];
             }
+            for (j = 0; j < NX; ++j) Knr[a][j] = c[j] * dinv[a];
+        }
+        for (a = NU - 1; a >= 0; --a) {
+            double c[NX];
+            for (j = 0; j < NX; ++j) c[j] = Knr[a][j];
+            for (l = a + 1; l < NU; ++l) {
+                const double v = s->L[l + NU * a];
+                for (j = 0; j < NX; ++j) c[j] -= v * Knr[l][j];
+            }
+            for (j = 0; j < NX; ++j) Knr[a][j] = c[j] * dinv[a];
         }
         for (j = 0; j < NX; ++j)
-            for (i = 0; i < NX; ++i) {
-                double v = 0.0;
-                for (a = 0; a < NU; ++a) v += s->Kn[a + NU * i] * Mf[a][j];
-                qp->M[i + NX * j] -= v;
+            for (a = 0; a < NU; ++a) s->Kn[a + NU * j] = Knr[a][j];
+        /* row i of Pi_k = sum_r A[r][i] (row r of Pi_{k+1}) + sum_a S~[a][i] (row a of Kn) */
+        for (i = 0; i < NX; ++i) {
+            const unsigned char *rows = qp->a_row + NX * i;
+            double c[NX];
+            for (j = 0; j < NX; ++j) c[j] = 0.0;
+            for (t = 0; t < qp->a_nz[i]; ++t) {
+                const double *pr = Pn + NX * rows[t], v = A[rows[t] + NX * i];
+                for (j = 0; j < NX; ++j) c[j] += v * pr[j];
             }
+            for (a = 0; a < NU; ++a) {
+                const double v = Sr[a][i];
+                for (j = 0; j < NX; ++j) c[j] += v * Knr[a][j];
+            }
+            for (j = 0; j < NX; ++j) s->Pi[NX * i + j] = c[j];
+        }
+        /* Gamma -= Knᵀ Mf, column j: axpys of the rows of Kn */
+        for (j = 0; j < NX; ++j) {
+            double *Mc = qp->M + NX * j, c[NX];
+            for (i = 0; i < NX; ++i) c[i] = Mc[i];
+            for (a = 0; a < NU; ++a) {
+                const double v = Mf[a][j];
+                for (i = 0; i < NX; ++i) c[i] -= v * Knr[a][i];
+            }
+            for (i = 0; i < NX; ++i) Mc[i] = c[i];
+        }
     }
     return TAVN_OK;
 }
@@ -410,7 +427,7 @@ static void duals(tavn_qp *qp, tavn_qp_stage *st)
             double v = c->p[i];
             for (l = 0; l < NX; ++l) v += c->P[l + NX * i] * c->dx[l];   /* P symmetric */
             if (qp->terminal)
-                for (l = 0; l < NX; ++l) v += c->Pi[i + NX * l] * qp->nu[l];
+                for (l = 0; l < NX; ++l) v += c->Pi[NX * i + l] * qp->nu[l];   /* row-major */
             c->lam[i] = v;
         }
     }

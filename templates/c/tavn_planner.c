@@ -49,6 +49,7 @@ int tavn_planner_reset(tavn_planner *p)
     int s = valid(p), k, i;
     if (s) return s;
     p->warm = 0;
+    p->lam_warm = 0;
     for (k = 0; k < N; ++k)
         for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
     return TAVN_OK;
@@ -67,6 +68,7 @@ int tavn_planner_set_guess(tavn_planner *p, int k, const double *x, const double
         for (i = 0; i < NU; ++i)
             p->u[k][i] = tavn_clampd(u[i], tavn_planner_u_min[i], tavn_planner_u_max[i]);
     p->warm = 1;
+    p->lam_warm = 0;
     return TAVN_OK;
 }
 
@@ -332,6 +334,7 @@ static int fail(tavn_planner *p, const double *x0, double t_f, int status)
 {
     interpolate(p, x0, t_f);
     p->warm = 0;
+    p->lam_warm = 0;
     return (p->status = status);
 }
 
@@ -367,11 +370,15 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL && p->warm) {   /* a warm start that loses the target: start cold */
         interpolate(p, x0, t_f);
+        p->lam_warm = 0;
         f = objective(p, p->x, p->u);
     }
     if (f == HUGE_VAL) return fail(p, x0, t_f, TAVN_PLANNER_TARGET_LOST);
     p->mu = 0.0;
     p->reg = 0.0;
+    /* a warm start from a converged solve has its multipliers: exact Hessians at once */
+    newton = p->warm && p->lam_warm;
+    p->lam_warm = 0;
     for (it = 0; it < TAVN_PLANNER_MAX_ITER; ++it) {
         if ((s = linearize(p, newton)) != 0) return fail(p, x0, t_f, s);
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
@@ -440,7 +447,11 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         p->defect = dmax;
         p->objective = f;
         p->iter = it;
-        if (stat <= TAVN_PLANNER_TOL * (1.0 + gmax) && dmax <= FEAS_TOL && s == TAVN_OK) break;
+        if (stat <= TAVN_PLANNER_TOL * (1.0 + gmax) && dmax <= FEAS_TOL && s == TAVN_OK) {
+            for (k = 0; k <= N; ++k)   /* the multipliers at the solution, for a warm start */
+                for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
+            break;
+        }
         if (p->mu < 1.1 * lam) p->mu = 2.0 * lam;
         D -= p->mu * dl1;
         phi0 = f + p->mu * dl1;
@@ -488,6 +499,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         return fail(p, x0, t_f, TAVN_PLANNER_MAX_ITER_REACHED);
     }
     p->warm = 1;
+    p->lam_warm = 1;
     return (p->status = TAVN_OK);
 }
 

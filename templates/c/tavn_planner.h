@@ -42,6 +42,7 @@ typedef struct tavn_planner {
     int iter;                                /* SQP iterations of the last solve */
     int qp_iter;                             /* active-set iterations, summed */
     int warm;                                /* x, u hold a usable initial guess */
+    int lam_warm;                            /* lam holds the multipliers of a converged solve */
     int status;
     int magic;
 } tavn_planner;

@@ -52,7 +52,8 @@ typedef struct tavn_qp_stage {
     double K[TAVN_NU * TAVN_NX];
     double k[TAVN_NU];
     double L[TAVN_NU * TAVN_NU];
-    /* terminal-constraint mode: p_k += Pi_k nu, du_k += Kn_k nu, dx_k += Y_k nu */
+    /* terminal-constraint mode: p_k += Pi_k nu, du_k += Kn_k nu, dx_k += Y_k nu
+     * (Pi row-major: Pi[NX*i + j] = (Pi_k)_ij; Kn, Y column-major as the rest) */
     double Pi[TAVN_NX * TAVN_NX];
     double Kn[TAVN_NU * TAVN_NX];
     double Y[TAVN_NX * TAVN_NX];
