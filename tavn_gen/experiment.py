@@ -20,6 +20,13 @@ compiled library once (tracker + observer) and reuses it for all its flights.
 
 Fields are means over trials (NaN-aware); ``tracker_failures`` is the mean count of
 failure ticks per flight.
+
+Beyond the paper: ``replan_values`` (``tavn-gen experiment --replan HZ [HZ ...]``) flies
+every (method, t_f, trial) once per re-plan rate (0 = plan once, always included), the
+same seeds for all rates; each run then carries ``replan_hz`` and the re-plan counts
+(``n_replans``, ``replan_failed``, ``replan_not_visible``, ``replan_solve_ms_*``), and
+``final_pos_err_true`` is the error to the true (for a moving target: moving) goal at
+the last tick.  The default (plan once only) flies and reports exactly as before.
 """
 from __future__ import annotations
 
@@ -35,7 +42,7 @@ import numpy as np
 
 from .config import Config
 from .binding import Planner
-from .flight import METHODS, fly, library_path, load_controllers
+from .flight import METHODS, check_replan_hz, fly, library_path, load_controllers
 from .metrics import EXTRA_FIELDS, RESULT_FIELDS, mean_over_trials
 
 # The paper's numbers (tables I and II, DESIGN §6), keyed by t_f.
@@ -92,19 +99,22 @@ def _init_worker(cfg: Config, scenario, lib: str) -> None:
     _W["planner"] = Planner(_W["tracker"].L)
 
 
-def _fly_one(method: str, t_f: float, seed: int, keep_series: bool) -> dict:
+def _fly_one(method: str, t_f: float, seed: int, keep_series: bool,
+             replan_hz: float = 0.0) -> dict:
     cfg, sc = _W["cfg"], _W["scenario"]
     try:
         r = fly(cfg, sc, method, t_f, seed=seed, tracker=_W["tracker"], observer=_W["observer"],
-                planner=_W["planner"])
+                planner=_W["planner"], replan_hz=replan_hz)
     except Exception as e:  # noqa: BLE001 - re-raised with the flight named
-        raise ExperimentError(f"{method} t_f = {t_f} seed {seed}: {e}") from None
-    out = {"method": method, "t_f": t_f, "seed": seed, "s_nom": r.s_nom, **r.metrics,
-           "plan_time_s": r.plan_info["solve_time_s"], "flight_wall_s": r.wall_s,
+        raise ExperimentError(f"{method} t_f = {t_f} seed {seed} re-plan {replan_hz:g} Hz: "
+                              f"{e}") from None
+    out = {"method": method, "t_f": t_f, "seed": seed, "replan_hz": replan_hz, "s_nom": r.s_nom,
+           **r.metrics, "plan_time_s": r.plan_info["solve_time_s"], "flight_wall_s": r.wall_s,
            "status_counts": r.status_counts}
     if keep_series:
         out["series"] = {"t": r.t, "pixel_error": r.pixel_error(cfg), "position": r.x_true[:, :3],
-                         "target_world": r.target_world, "x_goal": r.x_goal}
+                         "target_world": r.target_world, "x_goal": r.x_goal,
+                         "target_path": r.target_path}
     return out
 
 
@@ -149,12 +159,16 @@ def default_jobs() -> int:
 
 def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = None,
                    jobs: int | None = None, seed: int = 0, lib=None, methods=METHODS,
-                   progress: bool = True, series_t_f=None) -> dict:
+                   progress: bool = True, series_t_f=None, replan_values=(0.0,)) -> dict:
     """Fly every (method, t_f, trial) and aggregate; see the module docstring for the dict.
 
     ``series_t_f``: the t_f values whose first trial keeps its time series for the figures
-    (default: all).
+    (default: all).  ``replan_values``: re-plan rates in Hz (0 = plan once, the paper),
+    each flown with the same seeds.
     """
+    hz_values = tuple(dict.fromkeys(check_replan_hz(h) for h in replan_values))
+    if not hz_values:
+        raise ValueError("replan_values: expected at least one rate (0 = plan once)")
     t_fs = tuple(float(t) for t in (scenario.t_f_values if t_f_values is None else t_f_values))
     trials = int(scenario.trials if trials is None else trials)
     if trials < 1:
@@ -168,8 +182,8 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
     so = str(library_path(cfg, lib))                  # build once, before the workers start
     load_controllers(cfg, so)                         # and fail here, not in every worker
     keep = set(t_fs if series_t_f is None else (float(t) for t in series_t_f))
-    tasks = [(m, tf, seed + i, i == 0 and tf in keep)
-             for tf in t_fs for i in range(trials) for m in methods]
+    tasks = [(m, tf, seed + i, i == 0 and tf in keep, hz)
+             for hz in hz_values for tf in t_fs for i in range(trials) for m in methods]
     bar = Progress(len(tasks), enabled=progress)
     t0 = time.perf_counter()
     flights = []
@@ -177,7 +191,7 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
         _init_worker(cfg, scenario, so)
         for task in tasks:
             flights.append(_fly_one(*task))
-            bar.update(note=f"({task[0]} t_f {task[1]:g})")
+            bar.update(note=f"({task[0]} t_f {task[1]:g}{_hz_note(task[4])})")
     else:
         with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), initializer=_init_worker,
                                  initargs=(cfg, scenario, so)) as pool:
@@ -186,35 +200,51 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
                 for f in as_completed(futs):
                     r = f.result()
                     flights.append(r)
-                    bar.update(note=f"({r['method']} t_f {r['t_f']:g})")
+                    bar.update(note=f"({r['method']} t_f {r['t_f']:g}{_hz_note(r['replan_hz'])})")
             except BaseException:
                 for f in futs:
                     f.cancel()
                 raise
     wall = time.perf_counter() - t0
-    return aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, so, wall)
+    return aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, so, wall,
+                     hz_values)
 
 
-def aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, lib, wall) -> dict:
-    """Means over trials per (method, t_f), with the per-trial values and the paper's figures."""
-    fields = RESULT_FIELDS + EXTRA_FIELDS + ("qp_iter_max", "plan_time_s", "flight_wall_s")
+def _hz_note(hz: float) -> str:
+    return f", re-plan {hz:g} Hz" if hz > 0 else ""
+
+
+REPLAN_FIELDS = ("n_replans", "replan_failed", "replan_not_visible", "replan_solve_ms_median",
+                 "replan_solve_ms_max")
+
+
+def aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, lib, wall,
+              hz_values=(0.0,)) -> dict:
+    """Means over trials per (method, t_f, re-plan rate), with the per-trial values and the
+    paper's figures.  Time series: key (method, t_f) for plan-once flights,
+    (method, t_f, replan_hz) for re-planning ones."""
+    fields = RESULT_FIELDS + EXTRA_FIELDS + ("qp_iter_max", "plan_time_s", "flight_wall_s") \
+        + REPLAN_FIELDS
     runs, series = [], {}
-    for tf in t_fs:
-        for m in methods:
-            per = sorted((f for f in flights if f["method"] == m and f["t_f"] == tf),
-                         key=lambda f: f["seed"])
-            for f in per:
-                if "series" in f:
-                    series[(m, tf)] = f.pop("series")
-            mean = mean_over_trials(per, fields)
-            runs.append({"method": m, "t_f": tf, "s_nom": per[0]["s_nom"], "trials": len(per),
-                         **mean,
-                         "per_trial": [{"seed": f["seed"], **{k: f[k] for k in fields},
-                                        "status_counts": f["status_counts"]} for f in per]})
+    for hz in hz_values:
+        for tf in t_fs:
+            for m in methods:
+                per = sorted((f for f in flights if f["method"] == m and f["t_f"] == tf
+                              and f.get("replan_hz", 0.0) == hz), key=lambda f: f["seed"])
+                for f in per:
+                    if "series" in f:
+                        series[(m, tf) if hz == 0 else (m, tf, hz)] = f.pop("series")
+                mean = mean_over_trials(per, fields)
+                runs.append({"method": m, "t_f": tf, "replan_hz": hz, "s_nom": per[0]["s_nom"],
+                             "trials": len(per), **mean,
+                             "per_trial": [{"seed": f["seed"], **{k: f[k] for k in fields},
+                                            "status_counts": f["status_counts"]} for f in per]})
     from .metrics import __doc__ as definitions
     return {"scenario": scenario.name, "scenario_hash": scenario.hash(), "config": cfg.name,
             "config_hash": cfg.hash(), "library": str(lib), "seed": seed, "trials": trials,
-            "jobs": jobs, "wall_s": wall, "definitions": definitions.strip(),
+            "jobs": jobs, "wall_s": wall, "replan_values": list(hz_values),
+            "moving_target": bool(getattr(scenario, "moving", False)),
+            "definitions": definitions.strip(),
             "runs": runs, "paper": {str(k): v for k, v in PAPER.items()}, "_series": series}
 
 
@@ -228,8 +258,10 @@ def write_results(results: dict, out_dir: str | Path) -> Path:
     return path
 
 
-def run_of(results: dict, method: str, t_f: float) -> dict:
+def run_of(results: dict, method: str, t_f: float, replan_hz: float = 0.0) -> dict:
+    """The run of (method, t_f) planned once (or re-planned at ``replan_hz``)."""
     for r in results["runs"]:
-        if r["method"] == method and abs(r["t_f"] - t_f) < 1e-9:
+        if r["method"] == method and abs(r["t_f"] - t_f) < 1e-9 \
+                and abs(r.get("replan_hz", 0.0) - replan_hz) < 1e-9:
             return r
-    raise KeyError(f"no run for {method} t_f = {t_f}")
+    raise KeyError(f"no run for {method} t_f = {t_f}" + _hz_note(replan_hz))

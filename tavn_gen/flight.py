@@ -19,7 +19,36 @@ One flight of a scenario with one method (``ovs`` or ``pbvs``) and final time t_
    [0, t_f], final errors at the last tick.
 
 Random streams (all from ``seed``): detection noise (shared by OVS and PBVS for the same
-seed, so a trial compares both methods on the same detected goal), sensor noise, gusts.
+seed, so a trial compares both methods on the same detected goal), sensor noise, gusts,
+and (online re-planning) the re-plan detections.
+
+Beyond the paper: online re-planning and moving targets (``replan_hz > 0``; the default
+0 plans once at t = 0, as the paper).  At each re-plan time t_r = j / replan_hz:
+
+* detection: if the true tag (``Scenario.target_at(t_r)``, it may move) is in front of
+  the camera and inside the image as seen from the true state, a fresh detection with
+  the scenario's detection noise (the same model as at t = 0: the goal of eq. 3 for the
+  tag at t_r perturbed by w, the tag it implies); otherwise no detection and the plan
+  is kept;
+* prediction: :class:`TargetPredictor`, a constant-velocity Kalman filter of the tag
+  centre and facing yaw fed with every detection (t = 0 included);
+* while t_f − t_r ≥ ``REPLAN_MIN_REMAINING`` (1 s): the goal of eq. 3 for the target
+  predicted at the arrival time t_f, moving with its predicted velocity (the terminal
+  state x_N of the planner carries that velocity); the OVS plan re-solved by the C
+  planner from the current *estimated* state over the remaining t_f − t_r, warm started
+  with the previous plan resampled on the new nodes (``set_guess``; a cold retry if the
+  warm solve fails).  The C planner's target is static over its horizon: its image term
+  uses the target predicted at mid-remaining time t_r + (t_f − t_r)/2.  PBVS re-plans
+  are the interpolation from the estimated state to the new goal.  A failed re-plan
+  keeps the previous plan and is counted; the planner's solve time (~2 ms) is below a
+  control tick, so an accepted plan is used from the tick of its detection;
+* after the last plan's end (t_f) the references follow the moving goal: the eq. 3
+  hover pose relative to the predicted target, moving with its predicted velocity and
+  yaw rate, refreshed at every later detection.
+
+Plan-once flights of a moving target fly to the goal of the t = 0 detection and hover
+there (the vehicle does not know that the tag moves); the metrics use the true target
+at every tick either way.
 """
 from __future__ import annotations
 
@@ -31,17 +60,207 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera
-from .config import Config
+from .config import Config, ConfigError
 from .flightlog import FlightLog
+from .goal import goal_pose, goal_state
 from .metrics import compute_metrics, target_pixels
 from .observer import CObserver, observer_params
-from .rotations import rot_z
+from .rotations import rot_z, wrap_angle
+from .trajectory import Trajectory
 
 METHODS = ("ovs", "pbvs")
+REPLAN_MIN_REMAINING = 1.0     # s: no re-plan when less than this remains before t_f
+REPLAN_HZ_MAX = 20.0           # Hz: at most one re-plan every 5 control ticks
 
 
 class FlightError(RuntimeError):
     """A flight could not be set up or flown (bad method/t_f, planner or plant failure)."""
+
+
+def check_replan_hz(replan_hz) -> float:
+    """The re-plan rate as a float, or :class:`ConfigError` (a ValueError) naming the range."""
+    ok = (not isinstance(replan_hz, bool) and isinstance(replan_hz, (int, float, np.integer,
+                                                                      np.floating)))
+    v = float(replan_hz) if ok else math.nan
+    if not (ok and math.isfinite(v) and 0.0 <= v <= REPLAN_HZ_MAX):
+        raise ConfigError(f"replan_hz = {replan_hz!r} is out of range; allowed [0, "
+                          f"{REPLAN_HZ_MAX:g}] Hz (0 = plan once at the start, as the paper)")
+    return v
+
+
+class TargetPredictor:
+    """Constant-velocity Kalman filter of the tag from successive detections.
+
+    Four independent channels (x, y, z of the tag centre, facing yaw), each with the
+    state (value, rate), the discrete white-noise-acceleration model
+
+        F = [[1, Δt], [0, 1]],   Q = q [[Δt³/3, Δt²/2], [Δt²/2, Δt]]
+
+    (q = ``accel_std``² for x, y, z (default 5 cm/s²: a slowly driving vehicle), ``yaw_accel_std``² for the yaw) and the measurement
+    of the value with variance ``meas_std``².  The first detection initialises the value
+    exactly (its variance = the measurement's) and the rate at 0 with the prior standard
+    deviation ``rate_prior_std`` (m/s for x, y, z, rad/s for the yaw): one detection
+    predicts a static target.  Yaw innovations are wrapped to (−π, π].  With q = 0 and a
+    broad rate prior the estimate is the least-squares line through the detections.
+    """
+
+    def __init__(self, meas_std, accel_std: float = 0.05, yaw_accel_std: float = 0.01,
+                 rate_prior_std=(1.0, 1.0, 1.0, 0.5)):
+        r = np.asarray(meas_std, float)
+        if r.shape != (4,) or not np.all(np.isfinite(r)) or not np.all(r > 0):
+            raise ValueError(f"meas_std = {meas_std!r}: expected 4 finite numbers > 0 "
+                             "(x, y, z in m, yaw in rad)")
+        for name, v in (("accel_std", accel_std), ("yaw_accel_std", yaw_accel_std)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} = {v!r}: must be finite and >= 0")
+        rp = np.broadcast_to(np.asarray(rate_prior_std, float), (4,)).copy()
+        if not (np.all(np.isfinite(rp)) and np.all(rp > 0)):
+            raise ValueError(f"rate_prior_std = {rate_prior_std!r}: must be finite and > 0")
+        self.R = r * r
+        self.q = np.array([accel_std ** 2] * 3 + [yaw_accel_std ** 2])
+        self.rate_prior_var = rp * rp
+        self.t = None
+        self.n = 0
+        self.x = np.zeros((4, 2))          # per channel (value, rate)
+        self.P = np.zeros((4, 2, 2))
+
+    def _propagate(self, dt: float):
+        if dt < 0:
+            raise ValueError(f"TargetPredictor: detections must come in time order (Δt = {dt})")
+        x = self.x.copy()
+        x[:, 0] += dt * x[:, 1]
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        Qb = np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+        P = F @ self.P @ F.T + self.q[:, None, None] * Qb
+        return x, P
+
+    def update(self, t: float, target_world, facing_yaw: float) -> None:
+        """Fuse one detection taken at time t: tag centre (3,) and facing yaw (rad)."""
+        z = np.array([*np.asarray(target_world, float), float(facing_yaw)])
+        if z.shape != (4,) or not np.all(np.isfinite(z)) or not math.isfinite(t):
+            raise ValueError("TargetPredictor.update: t, target (3) and facing yaw must be finite")
+        if self.n == 0:
+            self.x[:, 0], self.x[:, 1] = z, 0.0
+            self.P[:] = 0.0
+            self.P[:, 0, 0], self.P[:, 1, 1] = self.R, self.rate_prior_var
+        else:
+            x, P = self._propagate(t - self.t)
+            y = z - x[:, 0]
+            y[3] = wrap_angle(y[3])
+            S = P[:, 0, 0] + self.R
+            K = P[:, :, 0] / S[:, None]                   # (4, 2)
+            x += K * y[:, None]
+            P = P - K[:, :, None] * P[:, 0, None, :]      # (I − K H) P, H = [1, 0]
+            self.x, self.P = x, 0.5 * (P + np.transpose(P, (0, 2, 1)))
+        self.t = float(t)
+        self.n += 1
+
+    def predict(self, t: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """(position (3,), velocity (3,), facing yaw, yaw rate) predicted at time t."""
+        if self.n == 0:
+            raise ValueError("TargetPredictor.predict: no detection yet")
+        dt = float(t) - self.t
+        v = self.x[:, 1]
+        p = self.x[:, 0] + dt * v
+        return p[:3].copy(), v[:3].copy(), float(p[3]), float(v[3])
+
+    def std(self, t: float) -> np.ndarray:
+        """Predicted standard deviations of (x, y, z, yaw) at time t >= the last detection."""
+        _, P = self._propagate(float(t) - self.t)
+        return np.sqrt(P[:, 0, 0])
+
+    def rate_std(self) -> np.ndarray:
+        """Standard deviations of the estimated rates (vx, vy, vz, yaw rate) now."""
+        return np.sqrt(self.P[:, 1, 1])
+
+
+def detection_std(cfg: Config, scenario) -> np.ndarray:
+    """Standard deviations of a detected tag (x, y, z in m, facing yaw in rad) under the
+    scenario's detection model (goal noise w, the tag the goal implies): horizontally the
+    goal's σ_xy plus the yaw noise through the lever |c_xy| of c = p_CB + R_BC d_T^C
+    (an isotropic bound), vertically σ_z; floored at 1 mm / 1 mrad."""
+    cam = Camera.from_config(cfg)
+    c = cam.p_cb + cam.R_bc @ np.asarray(scenario.desired_view, float)
+    sx, sy, sz, syaw = scenario.detection_noise.std
+    sh = math.sqrt(max(sx, sy) ** 2 + (math.hypot(c[0], c[1]) * syaw) ** 2)
+    return np.maximum([sh, sh, sz, syaw], [1e-3, 1e-3, 1e-3, 1e-3])
+
+
+def detect(cfg: Config, scenario, t: float, rng: np.random.Generator):
+    """(tag centre, facing yaw) of one noisy detection at time t (the model of
+    ``Scenario.goal``: the eq. 3 goal of the true tag at t plus w, the tag it implies)."""
+    xg = scenario.goal_at(cfg, t)
+    xg[[0, 1, 2, 5]] += rng.normal(0.0, 1.0, 4) * scenario.detection_noise.std
+    return detected_target(cfg, xg, scenario.desired_view), float(xg[5] - math.pi)
+
+
+class MovingGoal:
+    """The eq. 3 hover pose relative to a target moving at constant velocity and yaw rate:
+    from the prediction (position P, velocity v, facing ψ, rate ψ̇) valid at time t_e."""
+
+    def __init__(self, cfg: Config, desired_view, t_e: float, P, v, facing: float,
+                 yaw_rate: float):
+        cam = Camera.from_config(cfg)
+        self.c = cam.p_cb + cam.R_bc @ np.asarray(desired_view, float)
+        self.t_e, self.P, self.v = float(t_e), np.asarray(P, float), np.asarray(v, float)
+        self.facing, self.yaw_rate, self.g = float(facing), float(yaw_rate), cfg.model.g
+
+    def sample(self, tq) -> tuple[np.ndarray, np.ndarray]:
+        """(x (M, 9), u (M, 4)) at times tq (M,); the yaw is continuous (not wrapped)."""
+        dt = np.asarray(tq, float) - self.t_e
+        yaw = self.facing + math.pi + self.yaw_rate * dt
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        c = self.c
+        x = np.zeros((dt.size, 9))
+        x[:, 0:3] = self.P + dt[:, None] * self.v
+        x[:, 0] -= cy * c[0] - sy * c[1]
+        x[:, 1] -= sy * c[0] + cy * c[1]
+        x[:, 2] -= c[2]
+        x[:, 5] = yaw
+        x[:, 6:9] = self.v
+        x[:, 6] += self.yaw_rate * (sy * c[0] + cy * c[1])
+        x[:, 7] -= self.yaw_rate * (cy * c[0] - sy * c[1])
+        u = np.tile([0.0, 0.0, self.yaw_rate, self.g], (dt.size, 1))
+        return x, u
+
+    def state(self, t: float) -> np.ndarray:
+        return self.sample(np.array([float(t)]))[0][0]
+
+
+class FlightReference:
+    """The tracker's reference in flight time: a plan started at ``t0`` (its time 0) and,
+    after its end, ``after`` (a :class:`MovingGoal`) when given, else the plan's hold."""
+
+    def __init__(self, plan: Trajectory, t0: float = 0.0, after: MovingGoal | None = None):
+        self.plan, self.t0 = plan, float(t0)
+        self.set_after(after)
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + self.plan.t_f
+
+    def set_after(self, after: MovingGoal | None) -> None:
+        self.after = after
+        self.yaw_shift = 0.0
+        if after is not None:      # the goal's yaw next to the plan's last yaw
+            d = self.plan.x[-1, 5] - after.state(self.t_end)[5]
+            self.yaw_shift = 2.0 * math.pi * round(d / (2.0 * math.pi))
+
+    def sample(self, tq):
+        tq = np.asarray(tq, float)
+        if self.t0 == 0.0 and self.after is None:
+            return self.plan.sample(tq)          # plan once: exactly the paper's reference
+        x, u = self.plan.sample(tq - self.t0)
+        if self.after is not None:
+            m = np.atleast_1d(tq > self.t_end)
+            if m.any():
+                xa, ua = self.after.sample(np.atleast_1d(tq)[m])
+                xa[:, 5] += self.yaw_shift
+                x, u = np.atleast_2d(x), np.atleast_2d(u)
+                x[m], u[m] = xa, ua
+                if tq.ndim == 0:
+                    x, u = x[0], u[0]
+        return x, u
 
 
 @dataclass
@@ -52,9 +271,10 @@ class FlightResult:
     seed: int
     s_nom: float
     x0: np.ndarray
-    x_goal: np.ndarray            # the detected goal the vehicle was sent to
-    x_goal_true: np.ndarray       # the noise-free goal
-    target_world: np.ndarray      # the true tag centre
+    x_goal: np.ndarray            # the detected goal the vehicle was sent to (re-planning:
+                                  # the last goal estimate, at the last tick)
+    x_goal_true: np.ndarray       # the noise-free goal (a moving target: at the last tick)
+    target_world: np.ndarray      # the true tag centre (at t = 0)
     target_detected: np.ndarray   # the tag centre implied by the detected goal
     t: np.ndarray                 # (M,)
     x_true: np.ndarray            # (M, 9)
@@ -71,10 +291,15 @@ class FlightResult:
     p_i: np.ndarray               # the desired pixel the metrics measure against
     wall_s: float
     status_counts: dict = field(default_factory=dict)
+    replan_hz: float = 0.0
+    replans: list = field(default_factory=list)   # one record per re-plan time (see fly)
+    target_path: np.ndarray | None = None         # (M, 3) true tag centre per tick (moving)
+    plans: list = field(default_factory=list)     # [(t0, Trajectory)] every accepted plan
 
     def pixel_error(self, cfg: Config) -> np.ndarray:
         """(M, 2) true pixel error per tick (NaN when the tag is behind the camera)."""
-        pix, _, _ = target_pixels(cfg, self.x_true, self.target_world)
+        P = self.target_world if self.target_path is None else self.target_path
+        pix, _, _ = target_pixels(cfg, self.x_true, P)
         return pix - self.p_i
 
     def summary(self) -> dict:
@@ -85,7 +310,9 @@ class FlightResult:
                 "target_world": self.target_world.tolist(),
                 "target_detected": self.target_detected.tolist(),
                 "status_counts": self.status_counts, "ticks": int(self.t.size),
-                "wall_s": self.wall_s}
+                "wall_s": self.wall_s, "replan_hz": self.replan_hz, "replans": self.replans,
+                "target_final": (self.target_world if self.target_path is None
+                                 else self.target_path[-1]).tolist()}
 
 
 def make_plan(cfg: Config, method: str, x0, x_goal, target_world, t_f: float, planner=None):
@@ -198,16 +425,68 @@ def _as_log(log):
     return FlightLog(mcap_path=p, csv_path=p.with_suffix(".csv")), True
 
 
+def _replan(cfg, scenario, method, planner, ref, pred, t, t_f, x0, rec):
+    """One re-plan at time t from the estimated state x0 (see the module docstring);
+    fills ``rec`` and returns the new (Trajectory, accepted) or (None, False)."""
+    from .binding import TrackerError
+    from .pbvs import interpolate
+    from .planner import PlannerError, solve_ovs_c
+    cam = Camera.from_config(cfg)
+    T = t_f - t
+    P_f, v, psi_f, psi_rate = pred.predict(t_f)
+    p, yaw = goal_pose(cam, P_f, psi_f, scenario.desired_view)
+    xg = goal_state(p, yaw)
+    xg[6:9] = MovingGoal(cfg, scenario.desired_view, t_f, P_f, v, psi_f, psi_rate).state(t_f)[6:9]
+    P_mid = pred.predict(t + 0.5 * T)[0]
+    rec.update(remaining_s=T, goal=xg.tolist(), target_at_t_f=P_f.tolist(),
+               target_velocity=v.tolist(), target_mid=P_mid.tolist(), solved=True)
+    if method == "pbvs":
+        traj = interpolate(x0, xg, T, cfg.planner.N, g=cfg.model.g)
+        rec.update(status="interpolation", success=True, iterations=0, solve_ms=0.0,
+                   warm=False, cold_retry=False)
+        return traj, True
+    N = cfg.planner.N
+    tn = t + T * np.arange(N + 1) / N
+    X, _ = ref.sample(tn)                   # the previous plan on the new nodes
+    _, U = ref.sample(tn[:-1])
+    X[:, 5] += 2.0 * math.pi * round((x0[5] - X[0, 5]) / (2.0 * math.pi))
+    X[0] = x0
+    X[-1] = xg
+    X[-1, 5] = x0[5] + wrap_angle(xg[5] - x0[5])
+    res, err = None, ""
+    for warm in (True, False):              # warm start; one cold retry on failure
+        try:
+            if warm:
+                planner.set_guess(X, U)
+            res = solve_ovs_c(planner, cfg, x0, xg, P_mid, T, warm=warm)
+        except (TrackerError, PlannerError) as e:
+            res, err = None, str(e)
+            continue
+        if res.success:
+            break
+    ok = res is not None and res.success
+    c_ns = getattr(planner, "last_solve_ns", None)
+    rec.update(status=res.status if res is not None else f"error: {err}", success=ok,
+               iterations=int(res.iterations) if res is not None else -1,
+               solve_ms=(c_ns * 1e-6 if res is not None and c_ns is not None else math.nan),
+               warm=bool(ok and warm), cold_retry=not warm)
+    return (res.trajectory, True) if ok else (None, False)
+
+
 def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None, log=None,
-        tracker=None, observer=None, init_iterations: int = 10, planner=None) -> FlightResult:
+        tracker=None, observer=None, init_iterations: int = 10, planner=None,
+        replan_hz: float = 0.0) -> FlightResult:
     """Fly one closed-loop flight (see the module docstring); ``log``: a FlightLog or an
     MCAP path (a CSV is written beside it).  ``tracker`` / ``observer`` may be passed to
     reuse loaded objects (the experiment workers do), ``planner`` too (the generated C
-    planner, made from the tracker's library when None); ``lib`` is the compiled library."""
+    planner, made from the tracker's library when None); ``lib`` is the compiled library.
+    ``replan_hz``: 0 plans once at t = 0 (the paper); > 0 re-plans online at that rate
+    (module docstring), the records in ``FlightResult.replans``."""
     if method not in METHODS:
         raise FlightError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     if not (isinstance(t_f, (int, float)) and math.isfinite(t_f) and t_f > 0):
         raise FlightError(f"t_f = {t_f!r}: must be a finite number of seconds > 0")
+    replan_hz = check_replan_hz(replan_hz)
     from .plant import Plant, Sensors
     wall0 = time.perf_counter()
     ss = np.random.SeedSequence([int(seed), 0x7A5])
@@ -228,6 +507,18 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
         from .binding import Planner
         planner = Planner(tracker.L)
     traj, plan_info = make_plan(cfg, method, x0, x_goal, target_det, t_f, planner)
+    ref = FlightReference(traj)
+    plans = [(0.0, traj)]
+    replans: list = []
+    moving = bool(getattr(scenario, "moving", False))
+    pred = rng_replan = None
+    next_replan = math.inf
+    if replan_hz > 0:
+        rng_replan = np.random.default_rng(ss.spawn(1)[0])
+        pred = TargetPredictor(detection_std(cfg, scenario))
+        pred.update(0.0, target_det, float(x_goal[5] - math.pi))   # the t = 0 detection
+        n_replan = 1
+        next_replan = 1.0 / replan_hz
     status_string = tracker.L.status_string
     N = tracker.N                           # the compiled horizon and prediction step
     dt_pred = tracker.dt
@@ -241,6 +532,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     force = GaussMarkov(fe.constant, fe.gust_std, fe.gust_tau, dt, rng_force)
 
     T = np.empty(n_ticks)
+    PT = np.empty((n_ticks, 3))                 # the true tag centre per tick
     XT, XE, XR = (np.empty((n_ticks, 9)) for _ in range(3))
     U = np.empty((n_ticks, 4))
     F = np.empty((n_ticks, 3))
@@ -271,7 +563,35 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                 observer.update(y)
             f_est = observer.force
             tracker.set_disturbance(f_est)
-            xr, ur = traj.sample(t + k_pred)
+            P_now = scenario.target_at(t) if moving else target_true
+            PT[k] = P_now
+            if t >= next_replan - 1e-9:
+                rec = {"t": t, "detected": False, "solved": False, "accepted": False,
+                       "status": "not visible"}
+                _, _, vis = target_pixels(cfg, xt[None, :], P_now)
+                if vis[0]:
+                    P_d, f_d = detect(cfg, scenario, t, rng_replan)
+                    pred.update(t, P_d, f_d)
+                    rec.update(detected=True, target_detected=P_d.tolist(), status="detected")
+                    if t_f - t >= REPLAN_MIN_REMAINING - 1e-9:
+                        w0 = time.perf_counter()
+                        new, ok = _replan(cfg, scenario, method, planner, ref, pred, t, t_f,
+                                          y.copy(), rec)
+                        rec["wall_ms"] = (time.perf_counter() - w0) * 1e3
+                        if ok:
+                            ref = FlightReference(new, t0=t)
+                            plans.append((t, new))
+                        rec["accepted"] = ok
+                    if rec["accepted"] or t_f - t < REPLAN_MIN_REMAINING - 1e-9:
+                        P_e, v_e, f_e, r_e = pred.predict(t)
+                        ref.set_after(MovingGoal(cfg, scenario.desired_view, t, P_e, v_e,
+                                                 f_e, r_e))
+                replans.append(rec)
+                if log is not None:
+                    log.write_replan(t, rec, ref.plan.x if rec["accepted"] else None)
+                n_replan += 1
+                next_replan = n_replan / replan_hz
+            xr, ur = ref.sample(t + k_pred)
             shift = two_pi * round((yaw_c - xr[0, 5]) / two_pi)
             if shift:
                 xr[:, 5] += shift
@@ -291,7 +611,9 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
             T[k], XT[k], XE[k], XR[k], U[k], F[k], ST[k], US[k] = (
                 t, xt, y, xr[0], u, f_est, st, (c1 - c0) * 1e-3)
             if log is not None:
-                pix, front, inimg = target_pixels(cfg, xt[None, :], target_true)
+                if moving:
+                    log.write_target(t, P_now, float(scenario.facing_at(t)))
+                pix, front, inimg = target_pixels(cfg, xt[None, :], P_now)
                 log.write_tick(t, xt, y, xr[0], u, f_est, pix[0], cam_pi, bool(front[0]),
                                bool(inimg[0]), int(st), status_string(int(st)),
                                US[k], int(QI[k]))
@@ -310,9 +632,23 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     plan_info = dict(plan_info, startup_iterations=len(startup),
                      startup_statuses=sorted({int(c) for c in startup}),
                      startup_final_status=int(startup[-1]) if startup else None)
-    metrics = compute_metrics(cfg, T, XT, U, target_true, t_f, x_goal, statuses=ST,
-                              solve_us=US, x_goal_true=x_goal_true, p_i=cam_pi)
+    t_end = float(T[-1])
+    if moving:
+        x_goal_true = scenario.goal_at(cfg, t_end)
+    if replan_hz > 0:
+        # the goal the vehicle was last sent to: the (moving) reference at the last tick
+        x_goal = ref.sample(np.array([t_end]))[0][0].copy()
+        x_goal[5] = wrap_angle(x_goal[5])
+    metrics = compute_metrics(cfg, T, XT, U, PT if moving else target_true, t_f, x_goal,
+                              statuses=ST, solve_us=US, x_goal_true=x_goal_true, p_i=cam_pi)
     metrics["qp_iter_max"] = int(QI.max())
+    solved = [r for r in replans if r["solved"]]
+    ms = [r["solve_ms"] for r in solved if math.isfinite(r.get("solve_ms", math.nan))]
+    metrics.update(
+        n_replans=len(solved), replan_failed=sum(not r["accepted"] for r in solved),
+        replan_not_visible=sum(not r["detected"] for r in replans),
+        replan_solve_ms_max=max(ms) if ms else math.nan,
+        replan_solve_ms_median=float(np.median(ms)) if ms else math.nan)
     codes, counts = np.unique(ST, return_counts=True)
     status_counts = {status_string(int(c)): int(n) for c, n in zip(codes, counts)}
     return FlightResult(method=method, t_f=float(t_f), seed=int(seed), s_nom=s_nom, x0=x0,
@@ -320,4 +656,5 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                         target_detected=target_det, t=T, x_true=XT, x_est=XE, x_ref=XR, u=U,
                         f_ext=F, status=ST, qp_iterations=QI, step_us=US, plan=traj, plan_info=plan_info,
                         metrics=metrics, p_i=cam_pi, wall_s=time.perf_counter() - wall0,
-                        status_counts=status_counts)
+                        status_counts=status_counts, replan_hz=replan_hz, replans=replans,
+                        target_path=PT if moving else None, plans=plans)

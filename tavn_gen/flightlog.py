@@ -9,8 +9,12 @@ topic              schema                   content
 /pose_estimate     foxglove.PoseInFrame     the noisy state estimate the controller saw
 /reference         foxglove.PoseInFrame     the tracker's reference at the current time
 /tf                foxglove.FrameTransform  world → base_link (true), for the 3D panel
-/target            foxglove.PoseInFrame     the true tag centre and facing (at t = 0)
-/plan              foxglove.PosesInFrame    the reference trajectory's nodes (at t = 0)
+/target            foxglove.PoseInFrame     the true tag centre and facing (at t = 0; a
+                                            moving target: also at every tick)
+/plan              foxglove.PosesInFrame    the reference trajectory's nodes (at t = 0,
+                                            and at each accepted online re-plan)
+/replan            tavn.Replan              each online re-plan: detection, predicted
+                                            target and goal, planner status and time
 /command           tavn.Command             u = roll, pitch, yaw-rate, thrust commands
 /pixel_error       tavn.PixelError          target pixel, error to p_i, in view / in front
 /solver            tavn.SolverStats         tracker status, call time, QP iterations, f_ext
@@ -70,6 +74,15 @@ SCHEMAS = {
         "properties": {"t": _NUM, "status": {"type": "integer"}, "status_string": {"type": "string"},
                        "solve_us": _NUM, "qp_iterations": {"type": "integer"},
                        "f_ext_x": _NUM, "f_ext_y": _NUM, "f_ext_z": _NUM}},
+    "tavn.Replan": {
+        "title": "tavn.Replan", "type": "object",
+        "description": "an online re-plan (tavn_gen.flight): the detection, the constant-velocity "
+                       "prediction of the target, the new goal and the planner's outcome",
+        "properties": {"t": _NUM, "detected": {"type": "boolean"},
+                       "solved": {"type": "boolean"}, "accepted": {"type": "boolean"},
+                       "status": {"type": "string"}, "iterations": {"type": "integer"},
+                       "solve_ms": _NUM, "remaining_s": _NUM, "target_detected": _VEC3,
+                       "target_at_t_f": _VEC3, "target_velocity": _VEC3, "goal": _POSE}},
     "tavn.State": {
         "title": "tavn.State", "type": "object",
         "properties": {"t": _NUM, "true": {"type": "object", "properties": {k: _NUM for k in STATE_ORDER}},
@@ -79,7 +92,7 @@ SCHEMAS = {
 TOPICS = {"/pose": "foxglove.PoseInFrame", "/pose_estimate": "foxglove.PoseInFrame",
           "/reference": "foxglove.PoseInFrame", "/tf": "foxglove.FrameTransform",
           "/target": "foxglove.PoseInFrame", "/plan": "foxglove.PosesInFrame",
-          "/command": "tavn.Command", "/pixel_error": "tavn.PixelError",
+          "/replan": "tavn.Replan", "/command": "tavn.Command", "/pixel_error": "tavn.PixelError",
           "/solver": "tavn.SolverStats", "/state": "tavn.State"}
 
 CSV_COLUMNS = (["t"] + [f"true_{k}" for k in STATE_ORDER] + [f"est_{k}" for k in STATE_ORDER]
@@ -173,6 +186,38 @@ class FlightLog:
         if plan_x is not None:
             self._msg("/plan", 0.0, {"timestamp": _stamp(0.0), "frame_id": "world",
                                      "poses": [_pose(x) for x in np.asarray(plan_x, float)]})
+
+    def write_target(self, t: float, target_world, facing_yaw: float) -> None:
+        """The true tag pose at time t (a moving target)."""
+        if self._writer is None:
+            return
+        P = np.asarray(target_world, float)
+        self._msg("/target", t, {"timestamp": _stamp(t), "frame_id": "world",
+                                 "pose": _pose([P[0], P[1], P[2], 0.0, 0.0, facing_yaw])})
+
+    def write_replan(self, t: float, info: dict, plan_x=None) -> None:
+        """One online re-plan (``info``: a record of ``FlightResult.replans``) and, when the
+        new plan was accepted, its nodes on ``/plan`` at time t."""
+        if self._writer is None:
+            return
+        t = float(t)
+
+        def vec(key):
+            v = info.get(key)
+            return None if v is None else {k: _num(c) for k, c in zip("xyz", v)}
+        g = info.get("goal")
+        self._msg("/replan", t, {
+            "t": t, "detected": bool(info.get("detected")), "solved": bool(info.get("solved")),
+            "accepted": bool(info.get("accepted")), "status": str(info.get("status", "")),
+            "iterations": int(info.get("iterations", -1)),
+            "solve_ms": _num(info.get("solve_ms", math.nan)),
+            "remaining_s": _num(info.get("remaining_s", math.nan)),
+            "target_detected": vec("target_detected"), "target_at_t_f": vec("target_at_t_f"),
+            "target_velocity": vec("target_velocity"),
+            "goal": _pose(g) if g is not None else None})
+        if plan_x is not None:
+            self._msg("/plan", t, {"timestamp": _stamp(t), "frame_id": "world",
+                                   "poses": [_pose(x) for x in np.asarray(plan_x, float)]})
 
     def write_tick(self, t: float, x_true, x_est, x_ref, u, f_ext, pixel, p_i, in_front: bool,
                    in_view: bool, status: int, status_string: str, solve_us: float,

@@ -2,6 +2,9 @@
 
 Definitions (all over the control ticks of one flight, true state, true target):
 
+* the target: a fixed 3-vector, or (moving targets) an (M, 3) array with the true tag
+  centre at each of the M ticks; the pixel error of tick k uses the target at tick k.
+
 * window: the ticks with 0 ≤ t ≤ t_f (+1e-9 s); the hover after t_f is excluded.
 * pixel error of a tick: e = π(K, T_CB, T_BI(x_true), P_target) − p_i (p_i =
   ``cfg.planner.pixel_target`` unless given), defined when the target is in front of the
@@ -15,7 +18,9 @@ Definitions (all over the control ticks of one flight, true state, true target):
 * ``rms_thrust`` (m/s²), ``rms_roll_deg``, ``rms_pitch_deg`` (deg), ``rms_yawrate``
   (rad/s): root mean square of the commanded u over all window ticks.
 * ``final_pos_err`` (m) / ``final_yaw_err`` (rad, wrapped): at the last tick of the flight,
-  against the goal the vehicle was sent to (the detected goal).
+  against the goal the vehicle was sent to (the detected goal; with online re-planning
+  the last estimate of the goal).  ``final_pos_err_true``: the same against the true
+  goal at the last tick (for a moving target: the true moving goal then).
 * ``tracker_failures``: ticks of the whole flight whose tracker status is a failure
   (nonzero unless a ``is_failure`` predicate says otherwise);
   ``step_us_median`` / ``step_us_p99``: tracker call times (µs) over the whole flight.
@@ -57,16 +62,30 @@ def rotations_zyx(att: np.ndarray) -> np.ndarray:
     return R
 
 
+def _targets(target_world, M: int) -> np.ndarray:
+    """A fixed (3,) target broadcast to (1, 3), or a per-tick (M, 3) array checked."""
+    P = np.asarray(target_world, float)
+    if P.shape == (3,):
+        return P[None, :]
+    if P.shape != (M, 3):
+        raise MetricsError(f"target_world: expected 3 numbers or a per-tick ({M}, 3) array, "
+                           f"got shape {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise MetricsError("target_world: must be finite")
+    return P
+
+
 def target_pixels(cfg: Config, x: np.ndarray, target_world) -> tuple[np.ndarray, np.ndarray,
                                                                         np.ndarray]:
     """(pixels (M, 2), in_front (M,), in_image (M,)) of the target seen from states x (M, 9).
 
+    ``target_world``: a fixed tag centre (3,) or one per state (M, 3) (a moving target).
     Pixels of targets behind the camera are NaN.
     """
     x = np.atleast_2d(np.asarray(x, float))
     c = cfg.camera
     R = rotations_zyx(x[:, 3:6])
-    d = np.asarray(target_world, float)[None, :] - x[:, 0:3]
+    d = _targets(target_world, x.shape[0]) - x[:, 0:3]
     body = np.einsum("mji,mj->mi", R, d) - np.asarray(c.p_cb, float)
     pc = body @ np.asarray(c.R_bc, float)          # R_bcᵀ applied to each row
     in_front = pc[:, 2] > 1e-6
@@ -91,7 +110,8 @@ def compute_metrics(cfg: Config, t, x_true, u_cmd, target_world, t_f: float, x_g
     """All metrics of one flight (see the module docstring); returns a plain dict.
 
     ``t`` (M,), ``x_true`` (M, 9), ``u_cmd`` (M, 4) at the control ticks; ``statuses``
-    (M,) tracker status codes; ``solve_us`` (M,) tracker call times (µs).
+    (M,) tracker status codes; ``solve_us`` (M,) tracker call times (µs);
+    ``target_world`` the fixed true tag centre (3,) or the true centre per tick (M, 3).
     """
     t = np.asarray(t, float)
     x = np.asarray(x_true, float)
@@ -112,7 +132,9 @@ def compute_metrics(cfg: Config, t, x_true, u_cmd, target_world, t_f: float, x_g
     n_win = int(win.sum())
     if n_win == 0:
         raise MetricsError(f"no tick in the window [0, t_f = {t_f}]")
-    pix, front, inimg = target_pixels(cfg, x[win], target_world)
+    P = _targets(target_world, M)
+    fixed = np.asarray(target_world).shape == (3,)
+    pix, front, inimg = target_pixels(cfg, x[win], P[0] if fixed else P[win])
     e = pix[front] - pi
     en = np.linalg.norm(e, axis=1)
     xg = np.asarray(x_goal, float)
@@ -153,7 +175,8 @@ def compute_metrics(cfg: Config, t, x_true, u_cmd, target_world, t_f: float, x_g
 
 
 def pixel_error_series(cfg: Config, x_true, target_world, p_i=None) -> np.ndarray:
-    """(M, 2) pixel error e = π − p_i per tick (NaN where the target is behind the camera)."""
+    """(M, 2) pixel error e = π − p_i per tick (NaN where the target is behind the camera);
+    ``target_world`` fixed (3,) or per tick (M, 3)."""
     pix, _, _ = target_pixels(cfg, x_true, target_world)
     return pix - np.asarray(cfg.planner.pixel_target if p_i is None else p_i, float)
 

@@ -5,7 +5,9 @@
 * :func:`experiment_figures`: pixel error x and y over time, OVS vs PBVS at s_nom ≈ 3.10
   (t_f 6.6, paper fig. 4); OVS at the four speeds (fig. 5); the two 3D trajectories
   with the target (fig. 3);
-* :func:`plot_flight`: the same views of a single flight (``tavn-gen fly --plot``).
+* :func:`plot_flight`: the same views of a single flight (``tavn-gen fly --plot``);
+* beyond the paper, :func:`format_replan_table` and :func:`replan_figures`: plan once vs
+  online re-planning (``tavn-gen experiment --replan HZ ...``), same seeds.
 """
 from __future__ import annotations
 
@@ -101,6 +103,46 @@ def format_tables(results: dict) -> str:
     return "\n".join(lines)
 
 
+def _label(method: str, hz: float) -> str:
+    return f"{method.upper():4} {'plan once' if hz == 0 else f're-plan {hz:g} Hz'}"
+
+
+def format_replan_table(results: dict) -> str:
+    """Plan once vs online re-planning, per t_f and method (means over the same trials)."""
+    hzs = results.get("replan_values", [0.0])
+    t_fs = sorted({r["t_f"] for r in results["runs"]}, reverse=True)
+    methods = [m for m in ("pbvs", "ovs") if any(r["method"] == m for r in results["runs"])]
+    n = results["trials"]
+    moving = results.get("moving_target", False)
+    lines = [f"Plan once vs online re-planning — {results['scenario']}"
+             f"{' (moving target)' if moving else ''}, mean over {n} trial(s) (same seeds); "
+             "pixel error over [0, t_f]; final error at the last tick to the true "
+             f"{'moving ' if moving else ''}goal"]
+    hdr = (f"{'t_f':>5} | {'method':<22} | {'avg px':>7} {'max px':>7} {'in view':>8} | "
+           f"{'final err m':>11} {'worst':>6} | {'re-plans':>8} {'failed':>6} "
+           f"{'plan ms med':>11} {'max':>6} | {'thrust':>6}")
+    lines += [hdr, "-" * len(hdr)]
+    for tf in t_fs:
+        for m in methods:
+            for hz in hzs:
+                try:
+                    r = run_of(results, m, tf, hz)
+                except KeyError:
+                    continue
+                worst = max((t["final_pos_err_true"] for t in r["per_trial"]),
+                            default=float("nan"))
+                failed = sum(int(t.get("replan_failed", 0)) for t in r["per_trial"])
+                lines.append(
+                    f"{tf:5.1f} | {_label(m, hz):<22} | {_f(r['avg_px']):>7} {_f(r['max_px']):>7} "
+                    f"{_f(100 * r['in_view_frac']):>7}% | {_f(r['final_pos_err_true'], 3):>11} "
+                    f"{_f(worst, 3):>6} | {_f(r.get('n_replans', 0.0)):>8} {failed:>6} "
+                    f"{_f(r.get('replan_solve_ms_median'), 2):>11} "
+                    f"{_f(r.get('replan_solve_ms_max'), 2):>6} | {_f(r['rms_thrust'], 2):>6}")
+    lines.append("(re-plans: mean solved per flight; failed: total kept-previous-plan re-plans; "
+                 "plan ms: the C planner call, median / max over the flights)")
+    return "\n".join(lines)
+
+
 # ----------------------------------------------------------------------------- figures
 def _pixel_axes(plt, title):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
@@ -128,7 +170,7 @@ def experiment_figures(results: dict, out_dir: str | Path, tf_compare: float = 6
     plt = _plt()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    S = results.get("_series", {})
+    S = {k: v for k, v in results.get("_series", {}).items() if len(k) == 2}   # plan once
     files = []
     tfs = sorted({tf for (_, tf) in S}, reverse=True)
     if not tfs:
@@ -214,6 +256,46 @@ def plot_flight(cfg, res, out_dir: str | Path) -> list[Path]:
     ax.plot(res.plan.x[:, 0], res.plan.x[:, 1], res.plan.x[:, 2], "k--", lw=0.8, label="reference")
     ax.legend(loc="upper left")
     files.append(out / f"{stem}_trajectory_3d.png")
+    fig.savefig(files[-1], dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return files
+
+
+def replan_figures(results: dict, out_dir: str | Path) -> list[Path]:
+    """Pixel error norm over time and the top view of the paths (with the moving tag),
+    plan once vs re-planning, first trial of the longest t_f kept in the series."""
+    plt = _plt()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    S = results.get("_series", {})
+    items = {(k[0], k[1], k[2] if len(k) == 3 else 0.0): v for k, v in S.items()}
+    tfs = sorted({k[1] for k in items}, reverse=True)
+    if not tfs or len({k[2] for k in items}) < 2:
+        return []
+    tf = tfs[0]
+    sel = sorted((k for k in items if k[1] == tf), key=lambda k: (k[0], k[2]))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 4.5))
+    for k in sel:
+        s = items[k]
+        ax.plot(s["t"], np.linalg.norm(s["pixel_error"], axis=1), label=_label(k[0], k[2]))
+        ax2.plot(s["position"][:, 0], s["position"][:, 1], label=_label(k[0], k[2]))
+    s0 = items[sel[0]]
+    tp = s0.get("target_path")
+    tp = np.asarray(s0["target_world"])[None, :] if tp is None else np.asarray(tp)
+    ax2.plot(tp[:, 0], tp[:, 1], "k-", lw=2, label="tag (true)")
+    ax2.scatter(tp[0, 0], tp[0, 1], color="k", marker="s")
+    ax.axvline(tf, color="gray", ls="--", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("pixel error (px)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax2.set_xlabel("x (m)")
+    ax2.set_ylabel("y (m)")
+    ax2.set_aspect("equal", adjustable="datalim")
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=8)
+    fig.suptitle(f"{results['scenario']}: plan once vs online re-planning, t_f = {tf:g} s")
+    files = [out / "replan_pixel_error_and_paths.png"]
     fig.savefig(files[-1], dpi=120, bbox_inches="tight")
     plt.close(fig)
     return files

@@ -9,6 +9,13 @@ wrong type or a value out of range raises :class:`~tavn_gen.config.ConfigError`
 naming the key path, the value and the allowed range.
 
 The built-in ``paper-sim`` (``tavn_gen/scenarios/paper-sim.yaml``) is DESIGN §6.
+
+Moving targets (beyond the paper): ``target.velocity`` (m/s, world) and
+``target.yaw_rate`` (rad/s), both default 0, move the tag at constant velocity from
+``position`` / ``facing_yaw`` at t = 0 (:meth:`Scenario.target_at`,
+:meth:`Scenario.facing_at`, :meth:`Scenario.goal_at`).  A static target's resolved
+dict (and so its hash) does not list them, so existing scenarios keep their hashes.
+The built-in ``moving-target`` is paper-sim with the tag driving sideways.
 """
 from __future__ import annotations
 
@@ -38,6 +45,13 @@ class TargetSpec:
     facing_yaw: float = _f(-10.0, 10.0, doc="yaw of the tag's outward normal (rad)")
     size: float = _opt(1.0, lo=0.0, hi=100.0, lo_open=True, doc="black square side (m)")
     tag_id: int = _opt(0, lo=0, hi=586, doc="AprilTag 36h11 id")
+    velocity: tuple = _opt((0.0, 0.0, 0.0), lo=-100.0, hi=100.0, length=3,
+                           doc="constant velocity of the tag from t = 0 (m/s, world)")
+    yaw_rate: float = _opt(0.0, lo=-10.0, hi=10.0, doc="constant rate of facing_yaw (rad/s)")
+
+    @property
+    def moving(self) -> bool:
+        return any(v != 0.0 for v in self.velocity) or self.yaw_rate != 0.0
 
 
 @dataclass(frozen=True)
@@ -96,8 +110,36 @@ class Scenario:
 
     @property
     def target_world(self) -> np.ndarray:
-        """The true tag centre in the world."""
+        """The true tag centre in the world at t = 0."""
         return np.array(self.target.position, dtype=float)
+
+    @property
+    def moving(self) -> bool:
+        """True when the tag has a nonzero velocity or yaw rate."""
+        return self.target.moving
+
+    def target_at(self, t) -> np.ndarray:
+        """True tag centre at time(s) t: (3,) for a scalar, (M, 3) for an array."""
+        tq = np.asarray(t, dtype=float)
+        v = np.array(self.target.velocity, dtype=float)
+        return self.target_world + tq[..., None] * v
+
+    def facing_at(self, t):
+        """True facing yaw (not wrapped) at time(s) t."""
+        return self.target.facing_yaw + np.asarray(t, dtype=float) * self.target.yaw_rate
+
+    def goal_at(self, cfg: Config, t: float) -> np.ndarray:
+        """The noise-free (moving) goal 9-state at time t: eq. 3 with the true tag at t,
+        moving with it (velocity of the goal point; level).  Equals :meth:`nominal_goal`
+        at every t for a static target."""
+        cam = Camera.from_config(cfg)
+        P, psi = self.target_at(t), float(self.facing_at(t))
+        p, yaw = goal_pose(cam, P, psi, self.desired_view)
+        x = goal_state(p, yaw)
+        if self.moving:
+            x[6:9] = goal_velocity(cam, yaw, self.desired_view, self.target.velocity,
+                                   self.target.yaw_rate)
+        return x
 
     def nominal_goal(self, cfg: Config) -> np.ndarray:
         """The noise-free goal 9-state (eq. 3 with the true target)."""
@@ -111,7 +153,8 @@ class Scenario:
 
         With ``rng`` None the goal is noise-free; otherwise one draw
         ``w = rng.normal(0, σ)`` (σ = detection_noise.std, 4 values) is added to the
-        goal's x, y, z, yaw.  The true target does not move.
+        goal's x, y, z, yaw.  The target returned is the true tag centre at t = 0 (a
+        moving target moves on from there, :meth:`target_at`).
         """
         x_goal = self.nominal_goal(cfg)
         if rng is not None:
@@ -129,12 +172,26 @@ class Scenario:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        if not self.target.moving:     # static: the dict (and hash) of before moving targets
+            d["target"].pop("velocity")
+            d["target"].pop("yaw_rate")
         return d
 
     def hash(self) -> str:
         """SHA-256 of the canonical JSON of the resolved scenario (no file path)."""
         blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def goal_velocity(camera: Camera, goal_yaw: float, d_T_C, velocity, yaw_rate: float
+                  ) -> np.ndarray:
+    """Velocity of the eq. 3 goal point p_goal = P − Rz(ψ_g) c (c = p_CB + R_BC d_T^C)
+    when the tag moves at ``velocity`` and turns at ``yaw_rate``:
+    ṗ_goal = Ṗ − ψ̇ · dRz/dψ(ψ_g) c."""
+    c = camera.p_cb + camera.R_bc @ np.asarray(d_T_C, float)
+    s, co = math.sin(goal_yaw), math.cos(goal_yaw)
+    dRz_c = np.array([-s * c[0] - co * c[1], co * c[0] - s * c[1], 0.0])
+    return np.asarray(velocity, float) - float(yaw_rate) * dRz_c
 
 
 def from_dict(data: dict, source: str = "<dict>") -> Scenario:

@@ -16,8 +16,11 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial i uses seed + i)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>)")
-    p.add_argument("--out", default="results/paper-sim", metavar="DIR",
-                   help="where results.json and the figures go (default: results/paper-sim)")
+    p.add_argument("--replan", type=float, nargs="+", default=None, metavar="HZ",
+                   help="beyond the paper: also fly every trial with online re-planning at "
+                        "these rates (Hz) and print plan once vs re-planning (same seeds)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="where results.json and the figures go (default: results/<scenario>)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -25,19 +28,26 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from ..config import load_config
     from ..experiment import run_experiment, write_results
-    from ..report import experiment_figures, format_tables
+    from ..flight import check_replan_hz
+    from ..report import experiment_figures, format_replan_table, format_tables, replan_figures
     from ..scenario import load_scenario
+    hz = [0.0] + [check_replan_hz(h) for h in (args.replan or [])]   # ConfigError: exit 2
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
+    out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
-                         seed=args.seed, lib=args.lib, progress=not args.quiet)
+                         seed=args.seed, lib=args.lib, progress=not args.quiet,
+                         replan_values=hz)
     print(f"Experiment {sc.name}: {len(res['runs'])} runs × {res['trials']} trial(s) on "
           f"{res['jobs']} worker(s) in {res['wall_s']:.1f} s\n")
     print(format_tables(res))
-    path = write_results(res, args.out)
+    if len(res["replan_values"]) > 1 or sc.moving:
+        print()
+        print(format_replan_table(res))
+    path = write_results(res, out)
     print(f"\nresults: {path}")
     if not args.no_figures:
-        for f in experiment_figures(res, args.out):
+        for f in experiment_figures(res, out) + replan_figures(res, out):
             print(f"figure: {f}")
     bad = [(r["method"], r["t_f"]) for r in res["runs"]
            if max(t["final_pos_err"] for t in r["per_trial"]) > 0.2

@@ -16,6 +16,10 @@ def add_arguments(p) -> None:
     p.add_argument("--scenario", default="paper-sim", metavar="NAME|FILE",
                    help="built-in scenario name or scenario YAML (default: paper-sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of detection/sensor/gust noise")
+    p.add_argument("--replan", type=float, default=0.0, metavar="HZ",
+                   help="online re-planning rate in Hz: a fresh detection, a constant-velocity "
+                        "prediction of the target and a warm-started re-plan at that rate "
+                        "(0 = plan once at the start, as the paper; default: 0)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>, "
                         "built when missing or stale)")
@@ -31,11 +35,13 @@ def _fmt(v) -> str:
 
 def run(args) -> int:
     from ..config import load_config
-    from ..flight import fly
+    from ..flight import check_replan_hz, fly
     from ..scenario import load_scenario
+    replan = check_replan_hz(args.replan)        # ConfigError: exit 2 before any work
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
-    res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log)
+    res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
+              replan_hz=replan)
     m = res.metrics
     print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
@@ -49,6 +55,15 @@ def run(args) -> int:
           f"pitch {m['rms_pitch_deg']:.2f}°, yaw rate {m['rms_yawrate']:.3f} rad/s")
     print(f"  final error: position {m['final_pos_err']:.3f} m, yaw {math.degrees(m['final_yaw_err']):.2f}°"
           f" (vs the true goal {m['final_pos_err_true']:.3f} m)")
+    if sc.moving:
+        v = sc.target.velocity
+        print(f"  moving target: {list(v)} m/s, yaw rate {sc.target.yaw_rate:g} rad/s; "
+              f"final error to the true moving goal {m['final_pos_err_true']:.3f} m")
+    if res.replan_hz > 0:
+        print(f"  re-planning at {res.replan_hz:g} Hz: {m['n_replans']} re-plans, "
+              f"{m['replan_failed']} failed (previous plan kept), {m['replan_not_visible']} "
+              f"times the tag was not in view; planner {m['replan_solve_ms_median']:.2f} ms "
+              f"median, {m['replan_solve_ms_max']:.2f} ms max")
     print(f"  tracker: {m['tracker_failures']} failure ticks; step {m['step_us_median']:.0f} µs median, "
           f"{m['step_us_p99']:.0f} µs p99; statuses {res.status_counts}")
     if args.json:
