@@ -54,11 +54,12 @@ def substitute_prefix(text: str, prefix: str) -> str:
     return re.sub(r"(?<![A-Za-z0-9_])TAVN_", prefix.upper() + "_", text)
 
 
-def _dense(f: ca.Function, name: str) -> ca.Function:
-    """The same function with dense outputs (column-major arrays in C)."""
+def _dense(f: ca.Function, name: str, cse: bool = False) -> ca.Function:
+    """The same function with dense outputs (column-major arrays in C); ``cse``: with
+    common-subexpression elimination (shared work between its outputs)."""
     ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
     outs = [ca.densify(o) for o in f.call(ins)]
-    return ca.Function(name, ins, outs, f.name_in(), f.name_out())
+    return ca.Function(name, ins, outs, f.name_in(), f.name_out(), {"cse": True} if cse else {})
 
 
 def model_functions(cfg: Config) -> list:
@@ -69,7 +70,8 @@ def model_functions(cfg: Config) -> list:
         _dense(model.stage_sensitivities(cfg, t.rk4_substeps, t.dt), f"{p}_tracker_stage"),
         _dense(model.stage_sensitivities(cfg, cfg.planner.rk4_substeps), f"{p}_planner_stage"),
         _dense(model.discrete_step(cfg, cfg.planner.rk4_substeps), f"{p}_planner_step"),
-        _dense(model.planner_lagrangian_hessian(cfg, cfg.planner.rk4_substeps), f"{p}_planner_hessian"),
+        _dense(model.planner_newton_stage(cfg, cfg.planner.rk4_substeps), f"{p}_planner_newton",
+               cse=True),
         _dense(model.dynamics(cfg), f"{p}_dynamics"),
         _dense(model.image_residual(cfg), f"{p}_image_residual"),
     ]

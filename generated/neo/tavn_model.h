@@ -71,24 +71,24 @@ int tavn_planner_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define tavn_planner_step_SZ_RES 1
 #define tavn_planner_step_SZ_IW 0
 #define tavn_planner_step_SZ_W 0
-int tavn_planner_hessian(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int tavn_planner_hessian_checkout(void);
-void tavn_planner_hessian_release(int mem);
-void tavn_planner_hessian_incref(void);
-void tavn_planner_hessian_decref(void);
-casadi_int tavn_planner_hessian_n_in(void);
-casadi_int tavn_planner_hessian_n_out(void);
-casadi_real tavn_planner_hessian_default_in(casadi_int i);
-const char* tavn_planner_hessian_name_in(casadi_int i);
-const char* tavn_planner_hessian_name_out(casadi_int i);
-const casadi_int* tavn_planner_hessian_sparsity_in(casadi_int i);
-const casadi_int* tavn_planner_hessian_sparsity_out(casadi_int i);
-int tavn_planner_hessian_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int tavn_planner_hessian_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define tavn_planner_hessian_SZ_ARG 7
-#define tavn_planner_hessian_SZ_RES 3
-#define tavn_planner_hessian_SZ_IW 0
-#define tavn_planner_hessian_SZ_W 0
+int tavn_planner_newton(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int tavn_planner_newton_checkout(void);
+void tavn_planner_newton_release(int mem);
+void tavn_planner_newton_incref(void);
+void tavn_planner_newton_decref(void);
+casadi_int tavn_planner_newton_n_in(void);
+casadi_int tavn_planner_newton_n_out(void);
+casadi_real tavn_planner_newton_default_in(casadi_int i);
+const char* tavn_planner_newton_name_in(casadi_int i);
+const char* tavn_planner_newton_name_out(casadi_int i);
+const casadi_int* tavn_planner_newton_sparsity_in(casadi_int i);
+const casadi_int* tavn_planner_newton_sparsity_out(casadi_int i);
+int tavn_planner_newton_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int tavn_planner_newton_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define tavn_planner_newton_SZ_ARG 7
+#define tavn_planner_newton_SZ_RES 8
+#define tavn_planner_newton_SZ_IW 0
+#define tavn_planner_newton_SZ_W 0
 int tavn_dynamics(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int tavn_dynamics_checkout(void);
 void tavn_dynamics_release(int mem);

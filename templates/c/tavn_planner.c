@@ -120,15 +120,17 @@ static int eval_step(const double *x, const double *u, double h, double *xn)
     return tavn_planner_step(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
-/* ∇² of λᵀRK4(x, u) + ½|r(x)|² (exact-Hessian SQP phase). */
-static int eval_hessian(const double *x, const double *u, double h, const double *lam,
-                        const double *P, double *Hxx, double *Hux, double *Huu)
+/* One exact-Hessian (Newton) stage: RK4 end xn, A, B, the blocks of ∇² of
+ * λᵀRK4(x, u) + ½|r(x)|², and r, ∂r/∂x, in one call (shared RK4 and trigonometry). */
+static int eval_newton(const double *x, const double *u, double h, const double *lam,
+                       const double *P, double *xn, double *A, double *B, double *Hxx,
+                       double *Hux, double *Huu, double *r, double *J)
 {
     static const double zero3[3] = {0.0, 0.0, 0.0};
-    const casadi_real *arg[tavn_planner_hessian_SZ_ARG + 1];
-    casadi_real *res[tavn_planner_hessian_SZ_RES + 1];
-    casadi_int iw[tavn_planner_hessian_SZ_IW + 1];
-    casadi_real w[tavn_planner_hessian_SZ_W + 1];
+    const casadi_real *arg[tavn_planner_newton_SZ_ARG + 1];
+    casadi_real *res[tavn_planner_newton_SZ_RES + 1];
+    casadi_int iw[tavn_planner_newton_SZ_IW + 1];
+    casadi_real w[tavn_planner_newton_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
     arg[2] = zero3;
@@ -136,10 +138,15 @@ static int eval_hessian(const double *x, const double *u, double h, const double
     arg[4] = lam;
     arg[5] = P;
     arg[6] = tavn_planner_pixel_target;
-    res[0] = Hxx;
-    res[1] = Hux;
-    res[2] = Huu;
-    return tavn_planner_hessian(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+    res[0] = xn;
+    res[1] = A;
+    res[2] = B;
+    res[3] = Hxx;
+    res[4] = Hux;
+    res[5] = Huu;
+    res[6] = r;
+    res[7] = J;
+    return tavn_planner_newton(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
 /* r = H^½ (π(x, P) − p_i) and, when J is not NULL, ∂r/∂x (2 x NX, column-major). */
@@ -244,17 +251,19 @@ static int linearize(tavn_planner *p, int newton)
         memset(c->Q, 0, sizeof c->Q);
         memset(c->q, 0, sizeof c->q);
         if (k == N) break;
-        if ((s = eval_stage(p->x[k], p->u[k], p->h, p->fx[k], c->A, c->B)) != 0) return s;
-        for (i = 0; i < NX; ++i) c->b[i] = p->fx[k][i] - p->x[k + 1][i];
         memset(c->R, 0, sizeof c->R);
         memset(c->S, 0, sizeof c->S);
         if (newton) {
             /* exact Hessian of the Lagrangian with the last QP's multipliers lam_{k+1} */
-            if ((s = eval_hessian(p->x[k], p->u[k], p->h, p->lam[k + 1], p->target, Hxx, Hux, Huu)) != 0)
+            if ((s = eval_newton(p->x[k], p->u[k], p->h, p->lam[k + 1], p->target, p->fx[k],
+                                 c->A, c->B, Hxx, Hux, Huu, r, J)) != 0)
                 return s;
             for (i = 0; i < NU * NU; ++i) c->R[i] = Huu[i];
             for (i = 0; i < NU * NX; ++i) c->S[i] = k > 0 ? Hux[i] : 0.0;
+        } else if ((s = eval_stage(p->x[k], p->u[k], p->h, p->fx[k], c->A, c->B)) != 0) {
+            return s;
         }
+        for (i = 0; i < NX; ++i) c->b[i] = p->fx[k][i] - p->x[k + 1][i];
         for (i = 0; i < NU; ++i) {
             c->R[i + NU * i] += tavn_planner_R[i];
             c->r[i] = tavn_planner_R[i] * (p->u[k][i] - tavn_planner_u_ref[i]);
@@ -268,7 +277,7 @@ static int linearize(tavn_planner *p, int newton)
             c->q[i] = tavn_planner_Q[i] * (p->x[k][i] - p->x_goal[i]);
         }
         if (k == 0) continue;   /* x_0 is fixed: its image term is a constant */
-        if ((s = eval_residual(p->x[k], p->target, r, J)) != 0) return s;
+        if (!newton && (s = eval_residual(p->x[k], p->target, r, J)) != 0) return s;
         for (j = 0; j < NX; ++j) {
             c->q[j] += J[2 * j] * r[0] + J[2 * j + 1] * r[1];
             for (i = 0; i < NX; ++i)
