@@ -209,6 +209,40 @@ static double objective(const tavn_planner *p, double (*X)[NX], double (*U)[NU])
     return tavn_finite(f) ? f : HUGE_VAL;
 }
 
+/* The objective at (X, U) from the residuals in p->res (evaluate at X, U). */
+static double objective_evaluated(const tavn_planner *p, double (*X)[NX], double (*U)[NU])
+{
+    int k, i;
+    double f = 0.0, e;
+    for (k = 0; k < N; ++k) {
+        for (i = 0; i < NX; ++i) {
+            e = X[k][i] - p->x_goal[i];
+            f += 0.5 * tavn_planner_Q[i] * e * e;
+        }
+        for (i = 0; i < NU; ++i) {
+            e = U[k][i] - tavn_planner_u_ref[i];
+            f += 0.5 * tavn_planner_R[i] * e * e;
+        }
+        f += 0.5 * (p->res[k][0] * p->res[k][0] + p->res[k][1] * p->res[k][1]);
+    }
+    return tavn_finite(f) ? f : HUGE_VAL;
+}
+
+/* l1 norm of the dynamics defects of (X, U) with their RK4 ends in F (evaluated). */
+static double defects_evaluated(double (*X)[NX], double (*F)[NX], double *dmax)
+{
+    int k, i;
+    double s = 0.0, d;
+    *dmax = 0.0;
+    for (k = 0; k < N; ++k)
+        for (i = 0; i < NX; ++i) {
+            d = fabs(F[k][i] - X[k + 1][i]);
+            s += d;
+            if (d > *dmax) *dmax = d;
+        }
+    return tavn_finite(s) ? s : HUGE_VAL;
+}
+
 /* l1 norm of the dynamics defects of (X, U); the RK4 ends go to F. */
 static double defects(const tavn_planner *p, double (*X)[NX], double (*U)[NU], double (*F)[NX],
                       double *dmax)
@@ -241,27 +275,45 @@ static double terminal_gap(const tavn_planner *p, const double *xN, double *gmax
     return s;
 }
 
-/* Build the Gauss-Newton QP at the iterate; returns the KKT residual estimate inputs. */
-static int linearize(tavn_planner *p, int newton)
+/* The model at (X, U) for every stage: RK4 ends (p->fx), A, B (into the QP stages), the
+ * image residual and its Jacobian, and with newton the Lagrangian Hessian blocks with the
+ * multipliers L[k+1].  The line search evaluates its first (full-step) trial this way, so
+ * an accepted full step needs no new model evaluation in the next linearisation. */
+static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int newton,
+                    double (*L)[NX])
+{
+    int k, s;
+    for (k = 0; k < N; ++k) {
+        tavn_qp_stage *c = &p->st[k];
+        if (newton)
+            s = eval_newton(X[k], U[k], p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
+                            p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
+        else if ((s = eval_stage(X[k], U[k], p->h, p->fx[k], c->A, c->B)) == 0)
+            s = eval_residual(X[k], p->target, p->res[k], p->jac[k]);
+        if (s) return s;
+    }
+    return TAVN_OK;
+}
+
+/* Build the QP at the iterate (Gauss-Newton, or with newton the exact Hessian); have:
+ * the model is already evaluated there (evaluate, same newton). */
+static int linearize(tavn_planner *p, int newton, int have)
 {
     int k, i, j, s;
-    double r[2], J[2 * NX], Hxx[NX * NX], Hux[NU * NX], Huu[NU * NU];
+    if (!have && (s = evaluate(p, p->x, p->u, newton, p->lam)) != 0) return s;
     for (k = 0; k <= N; ++k) {
         tavn_qp_stage *c = &p->st[k];
+        const double *r, *J;
         memset(c->Q, 0, sizeof c->Q);
         memset(c->q, 0, sizeof c->q);
         if (k == N) break;
+        r = p->res[k];
+        J = p->jac[k];
         memset(c->R, 0, sizeof c->R);
         memset(c->S, 0, sizeof c->S);
         if (newton) {
-            /* exact Hessian of the Lagrangian with the last QP's multipliers lam_{k+1} */
-            if ((s = eval_newton(p->x[k], p->u[k], p->h, p->lam[k + 1], p->target, p->fx[k],
-                                 c->A, c->B, Hxx, Hux, Huu, r, J)) != 0)
-                return s;
-            for (i = 0; i < NU * NU; ++i) c->R[i] = Huu[i];
-            for (i = 0; i < NU * NX; ++i) c->S[i] = k > 0 ? Hux[i] : 0.0;
-        } else if ((s = eval_stage(p->x[k], p->u[k], p->h, p->fx[k], c->A, c->B)) != 0) {
-            return s;
+            for (i = 0; i < NU * NU; ++i) c->R[i] = p->huu[k][i];
+            for (i = 0; i < NU * NX; ++i) c->S[i] = k > 0 ? p->hux[k][i] : 0.0;
         }
         for (i = 0; i < NX; ++i) c->b[i] = p->fx[k][i] - p->x[k + 1][i];
         for (i = 0; i < NU; ++i) {
@@ -277,11 +329,10 @@ static int linearize(tavn_planner *p, int newton)
             c->q[i] = tavn_planner_Q[i] * (p->x[k][i] - p->x_goal[i]);
         }
         if (k == 0) continue;   /* x_0 is fixed: its image term is a constant */
-        if (!newton && (s = eval_residual(p->x[k], p->target, r, J)) != 0) return s;
         for (j = 0; j < NX; ++j) {
             c->q[j] += J[2 * j] * r[0] + J[2 * j + 1] * r[1];
             for (i = 0; i < NX; ++i)
-                c->Q[i + NX * j] += newton ? Hxx[i + NX * j]
+                c->Q[i + NX * j] += newton ? p->hxx[k][i + NX * j]
                                            : J[2 * i] * J[2 * j] + J[2 * i + 1] * J[2 * j + 1];
         }
         if (!tavn_finite_vec(c->A, NX * NX) || !tavn_finite_vec(c->B, NX * NU)
@@ -351,7 +402,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                        const double *target_w, double t_f)
 {
     static const double zero[NX] = {0};
-    int s = valid(p), k, i, it, ls, newton = 0;
+    int s = valid(p), k, i, it, ls, newton = 0, have = -1;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
     if (s) return s;
     p->iter = p->qp_iter = 0;
@@ -389,7 +440,8 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     newton = p->warm && p->lam_warm;
     p->lam_warm = 0;
     for (it = 0; it < TAVN_PLANNER_MAX_ITER; ++it) {
-        if ((s = linearize(p, newton)) != 0) return fail(p, x0, t_f, s);
+        if ((s = linearize(p, newton, have == newton)) != 0) return fail(p, x0, t_f, s);
+        have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
         tavn_qp_set_terminal(&p->qp, c);
         terminal_weight(p, c, newton ? NEWTON_TERMINAL_WEIGHT : 0.0);
@@ -415,7 +467,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
              * Gauss-Newton again until the iterate is closer */
             newton = 0;
             switch_at *= 0.1;
-            if ((s = linearize(p, 0)) != 0) return fail(p, x0, t_f, s);
+            if ((s = linearize(p, 0, 0)) != 0) return fail(p, x0, t_f, s);
             terminal_weight(p, c, 0.0);
             s = tavn_qp_solve(&p->qp, p->st, zero);
             p->qp_iter += p->qp.iter;
@@ -475,10 +527,28 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                                                   tavn_planner_u_min[i], tavn_planner_u_max[i]);
             }
             for (i = 0; i < NX; ++i) p->xt[0][i] = x0[i];
-            ft = objective(p, p->xt, p->ut);
-            if (ft == HUGE_VAL) continue;
-            dt_l1 = defects(p, p->xt, p->ut, p->fx, &dt_max);
-            if (dt_l1 == HUGE_VAL) continue;
+            if (ls == 0) {
+                /* the full step: evaluate the model there as the next linearisation needs
+                 * it (exact Hessians with this QP's multipliers if it will use them) */
+                int nx_newton = newton || kkt <= switch_at * (1.0 + gmax);
+                for (k = 0; k < N; ++k)
+                    if (depth(p->xt[k], p->target) < DEPTH_MIN) break;
+                if (k < N) continue;
+                for (k = 0; k <= N; ++k)
+                    for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
+                if (evaluate(p, p->xt, p->ut, nx_newton, p->lamt)) continue;
+                ft = objective_evaluated(p, p->xt, p->ut);
+                if (ft == HUGE_VAL) continue;
+                dt_l1 = defects_evaluated(p->xt, p->fx, &dt_max);
+                if (dt_l1 == HUGE_VAL) continue;
+                have = nx_newton;
+            } else {
+                have = -1;
+                ft = objective(p, p->xt, p->ut);
+                if (ft == HUGE_VAL) continue;
+                dt_l1 = defects(p, p->xt, p->ut, p->fx, &dt_max);
+                if (dt_l1 == HUGE_VAL) continue;
+            }
             dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
             phi = ft + p->mu * dt_l1;
             if (phi <= phi0 + ARMIJO * alpha * D || (alpha == 1.0 && phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0)))) {

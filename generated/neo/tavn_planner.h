@@ -31,6 +31,14 @@ typedef struct tavn_planner {
     double ut[TAVN_PLANNER_N][TAVN_NU];
     double fx[TAVN_PLANNER_N][TAVN_NX];      /* RK4(x_k, u_k) at the iterate */
     double lam[TAVN_PLANNER_N + 1][TAVN_NX];  /* dynamics multipliers of the last QP */
+    double lamt[TAVN_PLANNER_N + 1][TAVN_NX]; /* the QP's multipliers for the full-step trial */
+    /* the model at the iterate (or the full-step trial): image residual, its Jacobian
+     * (column-major 2 x NX) and the Lagrangian Hessian blocks (exact-Hessian phase) */
+    double res[TAVN_PLANNER_N][2];
+    double jac[TAVN_PLANNER_N][2 * TAVN_NX];
+    double hxx[TAVN_PLANNER_N][TAVN_NX * TAVN_NX];
+    double hux[TAVN_PLANNER_N][TAVN_NU * TAVN_NX];
+    double huu[TAVN_PLANNER_N][TAVN_NU * TAVN_NU];
     double x_goal[TAVN_NX];                  /* goal, yaw unwrapped next to x0's */
     double target[3];
     double h;                                /* t_f / N */
