@@ -99,13 +99,15 @@ class TargetPredictor:
     (q = ``accel_std``² for x, y, z (default 5 cm/s²: a slowly driving vehicle), ``yaw_accel_std``² for the yaw) and the measurement
     of the value with variance ``meas_std``².  The first detection initialises the value
     exactly (its variance = the measurement's) and the rate at 0 with the prior standard
-    deviation ``rate_prior_std`` (m/s for x, y, z, rad/s for the yaw): one detection
+    deviation ``rate_prior_std`` (m/s for x, y, z, rad/s for the yaw; default 1 m/s, and
+    0.1 rad/s since tags on vehicles seldom turn fast: two facing detections 0.2 s apart
+    would otherwise predict a turn of a radian over a 7 s manoeuvre): one detection
     predicts a static target.  Yaw innovations are wrapped to (−π, π].  With q = 0 and a
     broad rate prior the estimate is the least-squares line through the detections.
     """
 
     def __init__(self, meas_std, accel_std: float = 0.05, yaw_accel_std: float = 0.01,
-                 rate_prior_std=(1.0, 1.0, 1.0, 0.5)):
+                 rate_prior_std=(1.0, 1.0, 1.0, 0.1)):
         r = np.asarray(meas_std, float)
         if r.shape != (4,) or not np.all(np.isfinite(r)) or not np.all(r > 0):
             raise ValueError(f"meas_std = {meas_std!r}: expected 4 finite numbers > 0 "

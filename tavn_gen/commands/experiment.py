@@ -40,9 +40,11 @@ def run(args) -> int:
                          replan_values=hz)
     print(f"Experiment {sc.name}: {len(res['runs'])} runs × {res['trials']} trial(s) on "
           f"{res['jobs']} worker(s) in {res['wall_s']:.1f} s\n")
-    print(format_tables(res))
+    if not sc.moving:     # the paper's tables (a moving target is not the paper's setup)
+        print(format_tables(res))
     if len(res["replan_values"]) > 1 or sc.moving:
-        print()
+        if not sc.moving:
+            print()
         print(format_replan_table(res))
     path = write_results(res, out)
     print(f"\nresults: {path}")
