@@ -62,7 +62,7 @@ import numpy as np
 from .camera import Camera
 from .config import Config, ConfigError
 from .flightlog import FlightLog
-from .goal import goal_pose, goal_state
+from .goal import goal_pose, goal_state, target_from_detection
 from .metrics import compute_metrics, target_pixels
 from .observer import CObserver, observer_params
 from .rotations import rot_z, wrap_angle
@@ -136,20 +136,27 @@ class TargetPredictor:
         P = F @ self.P @ F.T + self.q[:, None, None] * Qb
         return x, P
 
-    def update(self, t: float, target_world, facing_yaw: float) -> None:
-        """Fuse one detection taken at time t: tag centre (3,) and facing yaw (rad)."""
+    def update(self, t: float, target_world, facing_yaw: float, meas_std=None) -> None:
+        """Fuse one detection taken at time t: tag centre (3,) and facing yaw (rad);
+        ``meas_std`` (4) overrides the filter's measurement std for this detection."""
         z = np.array([*np.asarray(target_world, float), float(facing_yaw)])
         if z.shape != (4,) or not np.all(np.isfinite(z)) or not math.isfinite(t):
             raise ValueError("TargetPredictor.update: t, target (3) and facing yaw must be finite")
+        R = self.R
+        if meas_std is not None:
+            r = np.asarray(meas_std, float)
+            if r.shape != (4,) or not np.all(np.isfinite(r)) or not np.all(r > 0):
+                raise ValueError(f"meas_std = {meas_std!r}: expected 4 finite numbers > 0")
+            R = r * r
         if self.n == 0:
             self.x[:, 0], self.x[:, 1] = z, 0.0
             self.P[:] = 0.0
-            self.P[:, 0, 0], self.P[:, 1, 1] = self.R, self.rate_prior_var
+            self.P[:, 0, 0], self.P[:, 1, 1] = R, self.rate_prior_var
         else:
             x, P = self._propagate(t - self.t)
             y = z - x[:, 0]
             y[3] = wrap_angle(y[3])
-            S = P[:, 0, 0] + self.R
+            S = P[:, 0, 0] + R
             K = P[:, :, 0] / S[:, None]                   # (4, 2)
             x += K * y[:, None]
             P = P - K[:, :, None] * P[:, 0, None, :]      # (I − K H) P, H = [1, 0]
@@ -194,6 +201,30 @@ def detect(cfg: Config, scenario, t: float, rng: np.random.Generator):
     xg = scenario.goal_at(cfg, t)
     xg[[0, 1, 2, 5]] += rng.normal(0.0, 1.0, 4) * scenario.detection_noise.std
     return detected_target(cfg, xg, scenario.desired_view), float(xg[5] - math.pi)
+
+
+def camera_std(distance: float) -> np.ndarray:
+    """Std of a camera detection (x, y, z in m, facing yaw in rad) at a range: an empirical
+    fit to the rendered-tag detections of :mod:`tavn_gen.vision` (1 m tag, VI-Sensor):
+    position grows linearly with range, the facing (planar-pose ambiguity of a small
+    square) quadratically, about 1 cm / 1.5° at 4 m and 6 cm / 15° at 18 m."""
+    sp = 0.005 + 0.003 * distance
+    return np.array([sp, sp, sp, 0.01 + 0.0008 * distance * distance])
+
+
+def camera_detect(cfg: Config, scenario, t: float, x_true, x_est, rng: np.random.Generator):
+    """(tag centre, facing yaw, std) from one rendered camera image of the true tag at t,
+    seen from the true state and located with the estimated state (eq. 3's p, R); None
+    when OpenCV finds no tag (out of view, clipped by the border, too small)."""
+    from .vision import TagCamera
+    tag = scenario.target
+    tc = TagCamera(cfg, scenario.target_at(t), float(scenario.facing_at(t)), tag.size,
+                   tag.tag_id)
+    det = tc.detect(tc.render(x_true, rng))
+    if det is None:
+        return None
+    P, facing = target_from_detection(tc.camera, x_est, det.p_T_C, det.R_C_T)
+    return P, facing, camera_std(float(np.linalg.norm(det.p_T_C)))
 
 
 class MovingGoal:
@@ -498,6 +529,14 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     x_goal, target_true = scenario.goal(cfg, rng_det)
     x_goal_true, _ = scenario.goal(cfg, None)
     target_det = detected_target(cfg, x_goal, scenario.desired_view)
+    det_std0 = None
+    if scenario.detector == "camera":
+        found = camera_detect(cfg, scenario, 0.0, x0, x0, rng_det)
+        if found is None:
+            raise FlightError("the camera does not detect the tag from the start state")
+        target_det, facing0, det_std0 = found
+        x_goal = goal_state(*goal_pose(Camera.from_config(cfg), target_det, facing0,
+                                       scenario.desired_view))
     s_nom = scenario.nominal_speed(x_goal_true, t_f)
     if tracker is None:
         tracker, observer = load_controllers(cfg, lib)
@@ -518,7 +557,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     if replan_hz > 0:
         rng_replan = np.random.default_rng(ss.spawn(1)[0])
         pred = TargetPredictor(detection_std(cfg, scenario))
-        pred.update(0.0, target_det, float(x_goal[5] - math.pi))   # the t = 0 detection
+        pred.update(0.0, target_det, float(x_goal[5] - math.pi), det_std0)   # t = 0
         n_replan = 1
         next_replan = 1.0 / replan_hz
     status_string = tracker.L.status_string
@@ -571,9 +610,16 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                 rec = {"t": t, "detected": False, "solved": False, "accepted": False,
                        "status": "not visible"}
                 _, _, vis = target_pixels(cfg, xt[None, :], P_now)
+                found = None
                 if vis[0]:
-                    P_d, f_d = detect(cfg, scenario, t, rng_replan)
-                    pred.update(t, P_d, f_d)
+                    found = (camera_detect(cfg, scenario, t, xt, y, rng_replan)
+                             if scenario.detector == "camera"
+                             else (*detect(cfg, scenario, t, rng_replan), None))
+                    if found is None:
+                        rec["status"] = "not detected"
+                if found is not None:
+                    P_d, f_d, s_d = found
+                    pred.update(t, P_d, f_d, s_d)
                     rec.update(detected=True, target_detected=P_d.tolist(), status="detected")
                     if t_f - t >= REPLAN_MIN_REMAINING - 1e-9:
                         w0 = time.perf_counter()

@@ -83,6 +83,8 @@ class ExternalForce:
     gust_tau: float = _opt(1.0, lo=0.0, hi=1e4, lo_open=True, doc="correlation time (s)")
 
 
+DETECTORS = ("model", "camera")   # goal noise w as in the paper | rendered tag + OpenCV
+
 _NESTED = {"target": TargetSpec, "detection_noise": DetectionNoise, "wind": Wind,
            "external_force": ExternalForce}
 
@@ -101,6 +103,7 @@ class Scenario:
     external_force: ExternalForce = ExternalForce()
     extra_time: float = 3.0
     trials: int = 10
+    detector: str = "model"           # "model": goal noise w (the paper); "camera": rendered tag + OpenCV
     source: str = field(default="<dict>", compare=False)
 
     @property
@@ -172,6 +175,8 @@ class Scenario:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        if self.detector == "model":   # the default: the dict (and hash) of before detectors
+            d.pop("detector")
         if not self.target.moving:     # static: the dict (and hash) of before moving targets
             d["target"].pop("velocity")
             d["target"].pop("yaw_rate")
@@ -197,7 +202,9 @@ def goal_velocity(camera: Camera, goal_yaw: float, d_T_C, velocity, yaw_rate: fl
 def from_dict(data: dict, source: str = "<dict>") -> Scenario:
     """Build and validate a :class:`Scenario` from a plain mapping."""
     if not isinstance(data, dict):
-        raise ConfigError(f"scenario: expected a mapping, got {data!r}")
+        shown = repr(data)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise ConfigError(f"scenario: expected a mapping of keys, got {shown}")
     names = [f.name for f in dataclasses.fields(Scenario) if f.name != "source"]
     unknown = sorted(set(data) - set(names))
     if unknown:
@@ -243,6 +250,11 @@ def from_dict(data: dict, source: str = "<dict>") -> Scenario:
     if "trials" in data:
         out["trials"] = _check_number("trials", data["trials"], int,
                                       dict(lo=1, hi=100000, lo_open=False, hi_open=False))
+    if "detector" in data:
+        if data["detector"] not in DETECTORS:
+            raise ConfigError(f"detector = {data['detector']!r}: allowed "
+                              f"{', '.join(repr(d) for d in DETECTORS)}")
+        out["detector"] = data["detector"]
     return Scenario(**out, source=source)
 
 

@@ -75,3 +75,36 @@ def test_bad_tag_arguments(cfg):
         TagCamera(cfg, [0, 0, 0], 0.0, size=0.0)
     with pytest.raises(ValueError, match="tag_id"):
         TagCamera(cfg, [0, 0, 0], 0.0, tag_id=100000)
+
+
+def test_scenario_detector_field():
+    from tavn_gen.config import ConfigError
+    from tavn_gen.scenario import default_dict, from_dict
+    base = from_dict(default_dict("paper-sim"))
+    d = default_dict("paper-sim")
+    d["detector"] = "camera"
+    cam = from_dict(d)
+    assert base.detector == "model" and cam.detector == "camera"
+    assert base.hash() == load_scenario("paper-sim").hash() != cam.hash()
+    d["detector"] = "lidar"
+    with pytest.raises(ConfigError, match="detector"):
+        from_dict(d)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_camera_detection_flight_needs_redetection(cfg, neo_build):
+    """Detected from 18 m the tag's facing is ~15° off (planar-pose ambiguity), so the
+    goal is ~1 m off; re-planning at 2 Hz on closer detections ends at the true goal."""
+    from tavn_gen.flight import fly
+    from tavn_gen.scenario import default_dict, from_dict
+    d = default_dict("paper-sim")
+    d["detector"] = "camera"
+    sc = from_dict(d)
+    once = fly(cfg, sc, "ovs", 6.6, seed=0, lib=neo_build)
+    replan = fly(cfg, sc, "ovs", 6.6, seed=0, lib=neo_build, replan_hz=2.0)
+    assert np.linalg.norm(once.x_goal[:3] - once.x_goal_true[:3]) > 0.5
+    assert once.metrics["final_pos_err_true"] > 0.5
+    assert replan.metrics["final_pos_err_true"] < 0.1
+    assert sum(r["accepted"] for r in replan.replans) >= 5
+    assert replan.metrics["tracker_failures"] == 0 and replan.metrics["in_view_frac"] == 1.0
