@@ -358,18 +358,8 @@ def make_plan(cfg: Config, method: str, x0, x_goal, target_world, t_f: float, pl
     if method == "pbvs":
         traj = interpolate(x0, x_goal, t_f, cfg.planner.N, g=cfg.model.g)
         return traj, {"solver": "interpolation", "success": True, "solve_time_s": 0.0}
-    from .binding import TrackerError
-    from .planner import solve_ovs, solve_ovs_c
-    res, note = None, ""
-    if planner is not None:
-        try:
-            res = solve_ovs_c(planner, cfg, x0, x_goal, target_world, t_f)
-        except TrackerError as e:
-            note = str(e)
-        if res is not None and not res.success:
-            note = f"C planner: {res.status}"
-    if res is None or not res.success:
-        res = solve_ovs(cfg, x0, x_goal, target_world, t_f)
+    from .planner import solve_ovs_any
+    res, note = solve_ovs_any(cfg, x0, x_goal, target_world, t_f, planner)
     info = {"solver": res.solver, "success": bool(res.success), "status": str(res.status),
             "iterations": int(res.iterations), "solve_time_s": float(res.solve_time_s),
             "objective": float(res.objective)}

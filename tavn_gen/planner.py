@@ -294,6 +294,24 @@ def solve_ovs_c(planner, cfg: Config, x0, x_goal, target_world, t_f: float,
                       cost_terms=terms, fallback=pbvs, solver="c", x_goal=xg)
 
 
+def solve_ovs_any(cfg: Config, x0, x_goal, target_world, t_f: float, planner=None
+                  ) -> tuple[PlanResult, str]:
+    """(result, note): the generated C planner when ``planner`` is given, IPOPT on the same
+    NLP when it is not or its solve fails; ``note`` says why IPOPT was used."""
+    from .binding import TrackerError
+    note = ""
+    if planner is not None:
+        try:
+            r = solve_ovs_c(planner, cfg, x0, x_goal, target_world, t_f)
+        except TrackerError as e:
+            note = f"C planner: {e}; solved with IPOPT"
+        else:
+            if r.success:
+                return r, ""
+            note = f"C planner: {r.status}; solved with IPOPT"
+    return solve_ovs(cfg, x0, x_goal, target_world, t_f), note
+
+
 def solve_feasible_pbvs(cfg: Config, x0, x_goal, target_world, t_f: float, Q=None, R=None,
                         f_ext=None, ipopt_options: dict | None = None) -> PlanResult:
     """A dynamically feasible PBVS: the same NLP with H = 0 following the PBVS poses.

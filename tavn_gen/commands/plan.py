@@ -16,7 +16,7 @@ import numpy as np
 
 from ..config import ConfigError, load_config
 from ..pbvs import interpolate
-from ..planner import PlanResult, pixel_errors, solve_ovs, solve_ovs_c
+from ..planner import PlanResult, pixel_errors, solve_ovs_any
 from ..scenario import load_scenario
 
 TF_MAX = 1000.0
@@ -64,24 +64,15 @@ def solve_plan(cfg, x0, x_goal, target_world, t_f, solver: str = "c"
     """
     if solver not in ("c", "ipopt"):
         raise ConfigError(f"solver {solver!r}: allowed 'c' or 'ipopt'")
-    note = ""
+    planner, note = None, ""
     if solver == "c":
-        from ..binding import TrackerError
         try:
             planner = c_planner(cfg)
         except (OSError, RuntimeError) as e:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             note = f"C planner unavailable ({first}); solved with IPOPT"
-        else:
-            try:
-                r = solve_ovs_c(planner, cfg, x0, x_goal, target_world, t_f)
-            except TrackerError as e:
-                note = f"C planner: {e}; solved with IPOPT"
-            else:
-                if r.success:
-                    return r, ""
-                note = f"C planner: {r.status}; solved with IPOPT"
-    return solve_ovs(cfg, x0, x_goal, target_world, t_f), note
+    r, why = solve_ovs_any(cfg, x0, x_goal, target_world, t_f, planner)
+    return r, note or why
 
 
 def _list(a):
