@@ -8,7 +8,8 @@
  * residual), each QP solved by the Riccati active-set solver of tavn_qp with its
  * exact terminal equality, globalised by a backtracking line search on the l1 merit
  * function f + mu*|defects|_1.  Warm start: the previous solution (after a solve or
- * tavn_planner_set_guess), else the PBVS interpolation.
+ * tavn_planner_set_guess), else the PBVS interpolation; after a converged solve also its
+ * multipliers, and the next solve uses exact Hessians from its first iteration.
  *
  * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
  * non-zero status the stored solution is the PBVS interpolation from x0 to x_goal
