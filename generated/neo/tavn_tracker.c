@@ -5,22 +5,15 @@
 
 #include "tavn_model.h"
 #include "tavn_tracker_params.h"
+#include "tavn_util.h"
 
 #define NX TAVN_NX
 #define NU TAVN_NU
 #define N TAVN_TRACKER_N
 #define MAGIC 0x7461766e
-#define TWO_PI 6.283185307179586476925286766559
+#define TWO_PI TAVN_TWO_PI
 
 int tavn_tracker_sizeof(void) { return (int)sizeof(tavn_tracker); }
-
-static int finite_vec(const double *v, int n)
-{
-    int i;
-    for (i = 0; i < n; ++i)
-        if (!(v[i] - v[i] == 0.0)) return 0;
-    return 1;
-}
 
 /* 1 when every v[i] is finite: v * 0 is 0 for finite v, NaN for inf and NaN (independent
  * accumulators, no early exit: cheap for the model's outputs) */
@@ -36,42 +29,18 @@ static int finite_block(const double *v, int n)
     return z0 + z1 == 0.0;
 }
 
-/* 0 ok, else the status for a non-finite or oversized input */
-static int check_input(const double *v, int n)
-{
-    int i;
-    if (!finite_vec(v, n)) return TAVN_ERR_NONFINITE_INPUT;
-    for (i = 0; i < n; ++i)
-        if (fabs(v[i]) > TAVN_INPUT_MAX) return TAVN_ERR_INPUT_RANGE;
-    return TAVN_OK;
-}
-
-static double wrap(double a)
-{
-    double w = fmod(a + 0.5 * TWO_PI, TWO_PI);
-    if (w < 0.0) w += TWO_PI;
-    w -= 0.5 * TWO_PI;
-    if (w <= -0.5 * TWO_PI) w += TWO_PI;
-    return w;
-}
-
-static double clampd(double v, double lo, double hi)
-{
-    return v < lo ? lo : (v > hi ? hi : v);
-}
-
 static void hover(double *u0)
 {
     u0[0] = 0.0;
     u0[1] = 0.0;
     u0[2] = 0.0;
-    u0[3] = clampd(tavn_tracker_g, tavn_tracker_u_min[3], tavn_tracker_u_max[3]);
+    u0[3] = tavn_clampd(tavn_tracker_g, tavn_tracker_u_min[3], tavn_tracker_u_max[3]);
 }
 
 static int in_bounds(const double *u)
 {
     int i;
-    if (!finite_vec(u, NU)) return 0;
+    if (!tavn_finite_vec(u, NU)) return 0;
     for (i = 0; i < NU; ++i)
         if (!(u[i] >= tavn_tracker_u_min[i] && u[i] <= tavn_tracker_u_max[i])) return 0;
     return 1;
@@ -142,8 +111,8 @@ int tavn_tracker_set_reference(tavn_tracker *t, int k, const double *x_ref, cons
     if (s) return s;
     if (k < 0 || k > N) return TAVN_ERR_RANGE;
     if (!x_ref || (k < N && !u_ref)) return TAVN_ERR_NULL;
-    if ((s = check_input(x_ref, NX)) != 0) return s;
-    if (k < N && (s = check_input(u_ref, NU)) != 0) return s;
+    if ((s = tavn_check_input(x_ref, NX)) != 0) return s;
+    if (k < N && (s = tavn_check_input(u_ref, NU)) != 0) return s;
     for (i = 0; i < NX; ++i) t->x_ref[k][i] = x_ref[i];
     if (k < N)
         for (i = 0; i < NU; ++i) t->u_ref[k][i] = u_ref[i];
@@ -156,7 +125,7 @@ int tavn_tracker_set_disturbance(tavn_tracker *t, const double *f_ext)
     int s = valid(t), i;
     if (s) return s;
     if (!f_ext) return TAVN_ERR_NULL;
-    if ((s = check_input(f_ext, 3)) != 0) return s;
+    if ((s = tavn_check_input(f_ext, 3)) != 0) return s;
     for (i = 0; i < 3; ++i) t->f_ext[i] = f_ext[i];
     t->prepared = 0;
     return TAVN_OK;
@@ -167,9 +136,9 @@ int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double
     int s = valid(t), i;
     if (s) return s;
     if (k < 0 || k > N || (u && k == N)) return TAVN_ERR_RANGE;
-    if (x && (s = check_input(x, NX)) != 0) return s;
+    if (x && (s = tavn_check_input(x, NX)) != 0) return s;
     if (u) {
-        if ((s = check_input(u, NU)) != 0) return s;
+        if ((s = tavn_check_input(u, NU)) != 0) return s;
         if (!in_bounds(u)) return TAVN_ERR_INPUT_RANGE;
     }
     if (x)
@@ -206,7 +175,7 @@ int tavn_tracker_preparation(tavn_tracker *t)
         const double *w = k < N ? tavn_tracker_Q : tavn_tracker_P;
         for (i = 0; i < NX; ++i) {
             double e = t->x[k][i] - t->x_ref[k][i];
-            if (i == 5) e = wrap(e);   /* yaw reference unwrapped next to the plan's yaw */
+            if (i == 5) e = tavn_wrap(e);   /* yaw reference unwrapped next to the plan's yaw */
             c->q[i] = w[i] * e;
         }
         if (k == N) break;
@@ -239,7 +208,7 @@ int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
     if (!u0) return TAVN_ERR_NULL;
     fallback(t, u0);
     if (!x0) return (t->status = TAVN_ERR_NULL);
-    if ((s = check_input(x0, NX)) != 0) return (t->status = s);
+    if ((s = tavn_check_input(x0, NX)) != 0) return (t->status = s);
     if (!t->prepared) s = tavn_tracker_preparation(t);
     if (s == TAVN_OK) {
         /* the plan's yaw follows x0 by whole turns (the model and the cost are 2 pi periodic) */
@@ -260,7 +229,7 @@ int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
             for (i = 0; i < NX; ++i) t->x[k][i] += t->st[k].dx[i];
             if (k < N)
                 for (i = 0; i < NU; ++i)
-                    t->u[k][i] = clampd(t->u[k][i] + t->st[k].du[i], tavn_tracker_u_min[i],
+                    t->u[k][i] = tavn_clampd(t->u[k][i] + t->st[k].du[i], tavn_tracker_u_min[i],
                                         tavn_tracker_u_max[i]);
         }
         for (i = 0; i < NX; ++i) t->x[0][i] = x0[i];
@@ -289,7 +258,7 @@ int tavn_tracker_shift(tavn_tracker *t)
                 t->st[k].act[i] = t->st[k + 1].act[i];
             }
     }
-    if (eval_stage(t->x[N - 1], t->u[N - 1], t->f_ext, xn, 0, 0) == TAVN_OK && finite_vec(xn, NX))
+    if (eval_stage(t->x[N - 1], t->u[N - 1], t->f_ext, xn, 0, 0) == TAVN_OK && tavn_finite_vec(xn, NX))
         for (i = 0; i < NX; ++i) t->x[N][i] = xn[i];
     t->prepared = 0;
     return TAVN_OK;
