@@ -34,3 +34,10 @@ def neo_build(tmp_path_factory):
         codegen.generate(load_config("neo"), out)
         codegen.compile_library(out)
     return out
+
+
+@pytest.fixture(scope="session")
+def lib(neo_build):
+    """The default build loaded (binding.Library)."""
+    from tavn_gen import binding
+    return binding.Library(neo_build)

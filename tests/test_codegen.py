@@ -8,19 +8,10 @@ import numpy as np
 import pytest
 
 from tavn_gen import binding, codegen, reference
-from tavn_gen.config import from_dict, default_dict, load_config
+from tavn_gen.config import default_dict, from_dict
 
 REPO = Path(__file__).resolve().parent.parent
 BINARY = (".o", ".a", ".so")
-
-
-@pytest.fixture(scope="session")
-def lib(tmp_path_factory):
-    out = tmp_path_factory.getbasetemp() / "tavn_neo_build"
-    if not (out / "libtavn.so").is_file():
-        codegen.generate(load_config("neo"), out)
-        codegen.compile_library(out)
-    return binding.Library(out)
 
 
 def _files(d):

@@ -2,20 +2,10 @@
 import numpy as np
 import pytest
 
-from tavn_gen import binding, codegen
-from tavn_gen.config import load_config
+from tavn_gen import binding
 
 pytestmark = pytest.mark.compiler
 NX, NU = 9, 4
-
-
-@pytest.fixture(scope="session")
-def lib(tmp_path_factory):
-    out = tmp_path_factory.getbasetemp() / "tavn_neo_build"
-    if not (out / "libtavn.so").is_file():
-        codegen.generate(load_config("neo"), out)
-        codegen.compile_library(out)
-    return binding.Library(out)
 
 
 def random_lq(rng, N, bound_scale=None, dense_q=True):

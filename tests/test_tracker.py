@@ -12,15 +12,6 @@ from tavn_gen.rotations import wrap_angle
 pytestmark = pytest.mark.compiler
 
 
-@pytest.fixture(scope="session")
-def lib(tmp_path_factory):
-    out = tmp_path_factory.getbasetemp() / "tavn_neo_build"
-    if not (out / "libtavn.so").is_file():
-        codegen.generate(load_config("neo"), out)
-        codegen.compile_library(out)
-    return binding.Library(out)
-
-
 def ocp_from_manifest(man):
     """The tracker's OCP (paper eq. 5) written independently from the manifest's numbers."""
     m, t = man["model"], man["tracker"]
