@@ -154,6 +154,13 @@ def test_bad_inputs_are_api_errors(cfg, planner, bad):
     with pytest.raises(binding.TrackerError) as e:
         planner.solve(x0, xg, P, t_f)
     assert e.value.status in (binding.ERR_ARGUMENT, binding.ERR_NONFINITE_INPUT)
+    sol = e.value.u0                      # the PlannerSolution of the failed call
+    if np.all(np.isfinite(x0)) and np.all(np.isfinite(xg)):
+        # x0 and the goal were valid: the PBVS poses are stored as the fallback
+        ref = interpolate(x0, xg, 1.0, cfg.planner.N)
+        assert np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
+        assert np.allclose(sol.x[:, :3], ref.x[:, :3], atol=1e-9)
+        assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
     # a later valid solve still works
     planner.reset()
     assert planner.solve(sc.x0, sc.goal(cfg)[0], sc.goal(cfg)[1], 7.5).status == 0

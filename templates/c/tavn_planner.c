@@ -164,24 +164,26 @@ static int eval_residual(const double *x, const double *P, double *r, double *J)
     return tavn_image_residual(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
-/* The PBVS interpolation from x0 to the goal: the fallback and the cold start. */
+/* The PBVS interpolation from x0 to the goal: the fallback and the cold start.  With no
+ * usable t_f (<= 0 or non-finite) the poses are interpolated at rest (zero velocities and
+ * yaw rate), so that even an invalid call leaves a finite, in-bounds fallback. */
 static void interpolate(tavn_planner *p, const double *x0, double t_f)
 {
     int k, i;
-    double s, u[NU];
+    double s, u[NU], inv_tf = (tavn_finite(t_f) && t_f > 0.0) ? 1.0 / t_f : 0.0;
     for (k = 0; k <= N; ++k) {
         s = (double)k / N;
         for (i = 0; i < NX; ++i) p->x[k][i] = x0[i] + s * (p->x_goal[i] - x0[i]);
         p->x[k][3] = p->x[k][4] = 0.0;
         for (i = 0; i < 3; ++i)
-            p->x[k][6 + i] = k < N ? (p->x_goal[i] - x0[i]) / t_f : 0.0;
+            p->x[k][6 + i] = k < N ? (p->x_goal[i] - x0[i]) * inv_tf : 0.0;
     }
     for (i = 0; i < NX; ++i) {
         p->x[0][i] = x0[i];
         p->x[N][i] = p->x_goal[i];
     }
     u[0] = u[1] = 0.0;
-    u[2] = (p->x_goal[5] - x0[5]) / t_f;
+    u[2] = (p->x_goal[5] - x0[5]) * inv_tf;
     u[3] = tavn_planner_g;
     for (k = 0; k < N; ++k)
         for (i = 0; i < NU; ++i)
@@ -407,13 +409,14 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     if (s) return s;
     p->iter = p->qp_iter = 0;
     if (!x0 || !x_goal || !target_w) return (p->status = TAVN_ERR_NULL);
-    if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX))
-        || (s = tavn_check_input(target_w, 3)))
+    if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX)))
         return (p->status = s);
-    if (!tavn_finite(t_f)) return (p->status = TAVN_ERR_NONFINITE_INPUT);
-    if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return (p->status = TAVN_ERR_ARGUMENT);
     for (i = 0; i < NX; ++i) p->x_goal[i] = x_goal[i];
     p->x_goal[5] = x0[5] + tavn_wrap(x_goal[5] - x0[5]);
+    /* from here on x0 and the goal are valid: every failure stores the PBVS fallback */
+    if ((s = tavn_check_input(target_w, 3)) != 0) return fail(p, x0, t_f, s);
+    if (!tavn_finite(t_f)) return fail(p, x0, t_f, TAVN_ERR_NONFINITE_INPUT);
+    if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return fail(p, x0, t_f, TAVN_ERR_ARGUMENT);
     for (i = 0; i < 3; ++i) p->target[i] = target_w[i];
     p->h = t_f / N;
     if (depth(p->x_goal, target_w) < DEPTH_MIN || depth(x0, target_w) < DEPTH_MIN)
