@@ -8,7 +8,8 @@ import pytest
 
 from tavn_gen import codegen
 from tavn_gen.experiment import run_experiment, write_results
-from tavn_gen.flight import FlightError, detected_target, fly, load_controllers
+from tavn_gen.detection import detected_target
+from tavn_gen.flight import FlightError, fly, load_controllers
 from tavn_gen.flightlog import read_mcap
 from tavn_gen.report import experiment_figures, format_tables
 from tavn_gen.scenario import default_dict, from_dict

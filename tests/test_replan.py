@@ -14,9 +14,9 @@ import pytest
 
 from tavn_gen.camera import Camera
 from tavn_gen.config import ConfigError
+from tavn_gen.detection import MovingGoal, TargetPredictor, detection_std
 from tavn_gen.experiment import json_safe, run_experiment
-from tavn_gen.flight import (MovingGoal, TargetPredictor, check_replan_hz, detection_std, fly,
-                             load_controllers)
+from tavn_gen.flight import check_replan_hz, fly, load_controllers
 from tavn_gen.flightlog import read_mcap
 from tavn_gen.goal import goal_pose, goal_state
 from tavn_gen.metrics import MetricsError, compute_metrics, pixel_error_series, target_pixels
