@@ -1,4 +1,6 @@
 """The Riccati active-set QP solver (templates/c/tavn_qp.c) against dense KKT solves in NumPy."""
+import ctypes
+
 import numpy as np
 import pytest
 
@@ -247,3 +249,45 @@ def test_cross_term_matches_dense_kkt(lib, seed):
         qp.set_terminal(terminal)
     assert qp.solve(dx0) == 0
     check_kkt(qp.solution(), st, N, dx0, terminal=terminal)
+
+
+def _factorisation(qp):
+    N = qp.N
+    fields = ("P", "p", "K", "k", "L", "Pi", "Kn")
+    out = {f: np.array([list(getattr(qp.st[k], f)) for k in range(N + 1)]) for f in fields}
+    out["M"] = np.array(list(qp.h.M))
+    out["YN"] = np.array(list(qp.st[N].Y))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("terminal", [False, True])
+def test_partial_refactorisation_equals_full(lib, seed, terminal):
+    """Active-set changes refactor only the stages up to the last changed one: the
+    factorisation left by the solve (for its final active set) equals a full one."""
+    rng = np.random.default_rng(500 + seed)
+    N = 12
+    st = random_lq(rng, N, bound_scale=0.5 if not terminal else 10.0)
+    for s in st:
+        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
+    dx0 = 2.0 * rng.normal(size=NX)
+    qp = binding.QP(lib, N, max_iter=50)
+    load(qp, st)
+    x = None
+    if terminal:
+        x = dx0.copy()
+        for k in range(N):
+            u = 0.9 * np.clip(2.0 * rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
+            x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+        qp.set_terminal(x)
+    assert qp.solve(dx0) == 0
+    sol = qp.solution()
+    check_kkt(sol, st, N, dx0, terminal=x)
+    if sol["fallback"] == 2:
+        pytest.skip("method of multipliers: the last factorisation is the exact finish (full)")
+    assert sol["iter"] >= 1   # at least one refactorisation after an active-set change
+    part = _factorisation(qp)
+    assert qp.L.fn("qp_factor")(ctypes.byref(qp.h), qp.st) == 0
+    full = _factorisation(qp)
+    for name, v in full.items():
+        np.testing.assert_allclose(part[name], v, rtol=1e-13, atol=1e-13, err_msg=name)

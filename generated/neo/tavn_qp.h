@@ -9,7 +9,8 @@
  * solved exactly by one backward Riccati recursion on the free columns (tavn_qp_factor,
  * independent of dx_0) and a forward pass (tavn_qp_solve_factored).  The active set
  * is then updated from the bound multipliers g = R du + r + Bᵀλ_{k+1} until it no
- * longer changes.  A repeated active set (cycling) switches to a primal active-set
+ * longer changes; each change refactors only the stages up to the last changed one
+ * (the later ones' factorisation does not depend on it).  A repeated active set (cycling) switches to a primal active-set
  * method with projected face steps (monotone objective); with the terminal constraint,
  * a failed or cycling solve switches to the method of multipliers on dx_N = c (inner
  * box QPs without it), finished by an exact solve of the final active set.
@@ -52,15 +53,17 @@ typedef struct tavn_qp_stage {
     double K[TAVN_NU * TAVN_NX];
     double k[TAVN_NU];
     double L[TAVN_NU * TAVN_NU];
-    /* terminal-constraint mode: p_k += Pi_k nu, du_k += Kn_k nu, dx_k += Y_k nu
-     * (Pi row-major: Pi[NX*i + j] = (Pi_k)_ij; Kn, Y column-major as the rest) */
+    /* terminal-constraint mode: p_k += Pi_k nu, du_k += Kn_k nu; Y_N = d dx_N / d nu, and
+     * for 0 < k < N Y_k = Gamma_k, its partial sum over stages >= k (restart point of a
+     * partial refactorisation)  (Pi row-major: Pi[NX*i + j] = (Pi_k)_ij; Kn, Y
+     * column-major as the rest) */
     double Pi[TAVN_NX * TAVN_NX];
     double Kn[TAVN_NU * TAVN_NX];
     double Y[TAVN_NX * TAVN_NX];
     /* scratch (fallback paths) */
     double du_old[TAVN_NU];
     double d[TAVN_NU];
-    double fix[TAVN_NU];
+    double fix[TAVN_NU];   /* act[] of the stage's current factorisation (as doubles) */
 } tavn_qp_stage;
 
 typedef struct tavn_qp {

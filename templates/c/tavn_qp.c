@@ -118,7 +118,7 @@ static void chol_solve_d(const double *L, const double *dinv, double *x)
  * S~ = S + BᵀPA with the clamped rows zeroed and V = L⁻¹S~: K = -L⁻ᵀV and
  * P = Q + AᵀPA - VᵀV (mirrored from its upper triangle). */
 static int backward_stage(tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_stage *n,
-                          int terminal, int pn)
+                          int terminal)
 {
     /* row-major work arrays (Xr[a][j] = X[a, j]); PAt[l][.] = row l of PA */
     double PA[NX][NX], PAt[NX][NX], PB[NU][NX], PBt[NX][NU], w[NX], Sr[NU][NX], Vr[NU][NX];
@@ -204,11 +204,11 @@ static int backward_stage(tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_stage *n,
     /* k: G_ff k_f = -(gu_f + G_fa c_a), k_a = c_a */
     for (a = 0; a < NU; ++a) {
         if (s->act[a]) {
-            rhs[a] = pn ? s->fix[a] : bound_of(s, a);
+            rhs[a] = bound_of(s, a);
         } else {
             double v = -gu[a];
             for (l = 0; l < NU; ++l)
-                if (s->act[l]) v -= G[a + NU * l] * (pn ? s->fix[l] : bound_of(s, l));
+                if (s->act[l]) v -= G[a + NU * l] * bound_of(s, l);
             rhs[a] = v;
         }
     }
@@ -354,26 +354,41 @@ static void lu_solve(const double *M, const int *piv, double *x)
     }
 }
 
-/* pn != 0: clamped components are fixed at st[k].fix (projected Newton), else at their bound */
-static int factor(tavn_qp *qp, tavn_qp_stage *st, int pn)
+/* Backward pass for the stages' act[].  top = N-1: the whole horizon.  top < N-1: only
+ * stages top..0, the later ones keeping their factorisation (valid when the problem data
+ * are those of the last factorisation and only stages <= top changed their act[]: see
+ * refactor); in terminal mode Gamma restarts from Gamma_{top+1}, kept in st[top+1].Y.
+ * Each factored stage records its active set in fix[] and (terminal) Gamma_k in Y. */
+static int factor_from(tavn_qp *qp, tavn_qp_stage *st, int top)
 {
-    int N, i, j, k, s;
+    int N, i, j, k, a, s;
     N = qp->N;
     qp->factored = 0;
-    for (j = 0; j < NX; ++j)
-        for (i = 0; i < NX; ++i) {
-            st[N].P[i + NX * j] = 0.5 * (st[N].Q[i + NX * j] + st[N].Q[j + NX * i]);
-            st[N].Pi[i + NX * j] = i == j ? 1.0 : 0.0;
+    if (top >= N - 1) {
+        top = N - 1;
+        for (j = 0; j < NX; ++j)
+            for (i = 0; i < NX; ++i) {
+                st[N].P[i + NX * j] = 0.5 * (st[N].Q[i + NX * j] + st[N].Q[j + NX * i]);
+                st[N].Pi[i + NX * j] = i == j ? 1.0 : 0.0;
+            }
+        for (i = 0; i < NX; ++i) st[N].p[i] = st[N].q[i];
+        if (qp->terminal)
+            for (i = 0; i < NX * NX; ++i) qp->M[i] = 0.0;   /* Gamma_N = 0 */
+    } else if (qp->terminal && top >= 0) {
+        for (i = 0; i < NX * NX; ++i) qp->M[i] = st[top + 1].Y[i];   /* Gamma_{top+1} */
+    }
+    for (k = top; k >= 0; --k) {
+        s = backward_stage(qp, &st[k], &st[k + 1], qp->terminal);
+        if (s) {
+            st[k].fix[0] = 2.0;   /* no active set: a later refactor redoes this stage */
+            return s;
         }
-    for (i = 0; i < NX; ++i) st[N].p[i] = st[N].q[i];
-    if (qp->terminal)
-        for (i = 0; i < NX * NX; ++i) qp->M[i] = 0.0;   /* Gamma_N = 0 */
-    for (k = N - 1; k >= 0; --k) {
-        s = backward_stage(qp, &st[k], &st[k + 1], qp->terminal, pn);
-        if (s) return s;
+        for (a = 0; a < NU; ++a) st[k].fix[a] = (double)st[k].act[a];
+        if (qp->terminal && k > 0)
+            for (i = 0; i < NX * NX; ++i) st[k].Y[i] = qp->M[i];   /* Gamma_k */
     }
     qp->factorizations++;
-    if (qp->terminal) {
+    if (qp->terminal && top >= 0) {
         for (i = 0; i < NX * NX; ++i) st[N].Y[i] = qp->M[i];   /* Y_N = Gamma_0 */
         s = lu_factor(qp->M, qp->piv);
         if (s) return s;
@@ -382,10 +397,27 @@ static int factor(tavn_qp *qp, tavn_qp_stage *st, int pn)
     return TAVN_OK;
 }
 
+static int factor(tavn_qp *qp, tavn_qp_stage *st)
+{
+    return factor_from(qp, st, qp->N - 1);
+}
+
+/* Refactorisation after an active-set change, the data unchanged since the last
+ * (successful) factorisation: from the last stage whose act[] differs from the one it was
+ * factored with (fix[]) backwards. */
+static int refactor(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int k, a, top = -1;
+    for (k = qp->N - 1; k >= 0 && top < 0; --k)
+        for (a = 0; a < NU; ++a)
+            if ((double)st[k].act[a] != st[k].fix[a]) { top = k; break; }
+    return factor_from(qp, st, top);
+}
+
 int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
 {
     if (!qp || !st) return TAVN_ERR_NULL;
-    return factor(qp, st, 0);
+    return factor(qp, st);
 }
 
 /* dx, du from dx0 with du = K dx + k + Kn nu (nu used when use_nu). */
@@ -578,7 +610,7 @@ static void gradient(tavn_qp *qp, tavn_qp_stage *st)
  * iteration limit the feasible, re-simulated current iterate is returned. */
 static int primal_active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
-    int N = qp->N, k, a, s;
+    int N = qp->N, k, a, s, first = 1;
     project(qp, st);
     for (k = 0; k < N; ++k)
         for (a = 0; a < NU; ++a) {
@@ -598,7 +630,10 @@ static int primal_active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             for (a = 0; a < NU; ++a) st[k].du_old[a] = st[k].du[a];
         simulate(qp, st, dx0);
         J0 = tavn_qp_objective(qp, st);
-        s = factor(qp, st, 0);
+        /* the first factorisation is a full one (the data may be new), later ones redo
+         * only the stages up to the last changed one */
+        s = first ? factor(qp, st) : refactor(qp, st);
+        first = 0;
         qp->factored = 0;
         if (s) return s;
         forward(qp, st, dx0, 0);
@@ -735,7 +770,7 @@ static int active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             }
             return s;
         }
-        s = tavn_qp_factor(qp, st);
+        s = refactor(qp, st);   /* same data, new active set */
         if (s) return s;
     }
     return check_solution(qp, st);
@@ -788,7 +823,7 @@ static int exact_finish(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, const
     tavn_qp_stage *t = &st[qp->N];
     for (i = 0; i < NX * NX; ++i) t->Q[i] = QN[i];
     for (i = 0; i < NX; ++i) t->q[i] = qN[i];
-    s = factor(qp, st, 0);
+    s = factor(qp, st);
     qp->factored = 0;
     if (s) return s;
     solve_fixed(qp, st, dx0);
