@@ -537,6 +537,20 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                 for (k = 0; k < N; ++k)
                     if (depth(p->xt[k], p->target) < DEPTH_MIN) break;
                 if (k < N) continue;
+                if (nx_newton && !newton) {
+                    /* the switch to exact Hessians: the Gauss-Newton full step is often
+                     * rejected there, so the merit is tested first with the plain model
+                     * (RK4 ends, residuals) and the exact-Hessian evaluation, which
+                     * recomputes the same merit, is made only when it accepts */
+                    ft = objective(p, p->xt, p->ut);
+                    if (ft == HUGE_VAL) continue;
+                    dt_l1 = defects(p, p->xt, p->ut, p->fx, &dt_max);
+                    if (dt_l1 == HUGE_VAL) continue;
+                    dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
+                    phi = ft + p->mu * dt_l1;
+                    if (!(phi <= phi0 + ARMIJO * alpha * D || (phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0)))))
+                        continue;
+                }
                 for (k = 0; k <= N; ++k)
                     for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
                 if (evaluate(p, p->xt, p->ut, nx_newton, p->lamt)) continue;
