@@ -128,34 +128,14 @@ def image_residual(cfg: Config) -> ca.Function:
                        ["x", "P_world", "p_i"], ["r", "J"])
 
 
-def planner_lagrangian_hessian(cfg: Config, substeps: int) -> ca.Function:
-    """(x, u, f_ext, h, λ, P, p_i) -> ∇² of λᵀRK4(x, u) + ½|r(x)|², blocks xx, ux, uu.
-
-    The exact Hessian of one stage of the planner's Lagrangian (multiplier λ of the
-    next node's continuity constraint), for the Newton phase of its SQP.
-    """
-    x, u, f = symbols()
-    h = ca.SX.sym("h")
-    lam = ca.SX.sym("lam", NX)
-    P = ca.SX.sym("P_world", 3)
-    pi = ca.SX.sym("p_i", 2)
-    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
-    r = sqrtH * (projection_expr(cfg, x, P) - pi)
-    L = ca.dot(lam, rk4_expr(cfg, x, u, f, h, substeps)) + 0.5 * ca.sumsqr(r)
-    Hz = ca.hessian(L, ca.vertcat(x, u))[0]
-    return ca.Function("planner_hessian", [x, u, f, h, lam, P, pi],
-                       [Hz[:NX, :NX], Hz[NX:, :NX], Hz[NX:, NX:]],
-                       ["x", "u", "f_ext", "h", "lam", "P_world", "p_i"], ["Hxx", "Hux", "Huu"])
-
-
 def planner_newton_stage(cfg: Config, substeps: int) -> ca.Function:
     """(x, u, f_ext, h, λ, P, p_i) -> (x⁺, A, B, Hxx, Hux, Huu, r, J): one Newton stage.
 
     Everything the exact-Hessian SQP phase needs at one node in one function, so the
     generated code shares the RK4 intermediates and the trigonometry between the
-    sensitivities (as :func:`stage_sensitivities`), the Lagrangian Hessian (as
-    :func:`planner_lagrangian_hessian`) and the image residual with its Jacobian (as
-    :func:`image_residual`).
+    sensitivities (as :func:`stage_sensitivities`), the exact Hessian of the stage's
+    Lagrangian λᵀRK4(x, u) + ½|r(x)|² (λ: the multiplier of the next node's continuity
+    constraint) and the image residual with its Jacobian (as :func:`image_residual`).
     """
     x, u, f = symbols()
     h = ca.SX.sym("h")

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tavn_gen import binding, codegen, reference
+from tavn_gen.camera import Camera
 from tavn_gen.config import default_dict, from_dict
 
 REPO = Path(__file__).resolve().parent.parent
@@ -167,3 +168,44 @@ def test_cli_build(tmp_path):
     from tavn_gen.cli import main
     assert main(["build", "--out", str(tmp_path), "--build"]) == 0
     assert (tmp_path / "libtavn.a").is_file() and (tmp_path / "libtavn.so").is_file()
+
+
+@pytest.mark.compiler
+def test_planner_newton_stage_matches_numpy(lib, cfg):
+    """tavn_planner_newton: RK4 end, A, B, r, J and the exact Hessian of
+    λᵀRK4 + ½|r|², against the NumPy reference (second differences, Richardson)."""
+    fn = binding.ModelFunction(lib, "planner_newton")
+    rng = np.random.default_rng(17)
+    ns = cfg.planner.rk4_substeps
+    pi = np.array(cfg.planner.pixel_target)
+    for _ in range(3):
+        x = np.concatenate([rng.normal(size=3) * 3, rng.uniform(-0.3, 0.3, 2),
+                            rng.uniform(-3, 3, 1), rng.normal(size=3)])
+        u = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-1, 1),
+                      rng.uniform(7, 14)])
+        h = rng.uniform(0.08, 0.2)
+        lam = rng.normal(size=9) * 50
+        R_IC, t_IC = Camera.from_config(cfg).camera_pose(x)
+        P = t_IC + R_IC @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(4, 10)])
+        xn, A, B, Hxx, Hux, Huu, r, J = fn(x, u, np.zeros(3), h, lam, P, pi)
+        assert np.abs(xn - reference.rk4(cfg, x, u, np.zeros(3), h, ns)).max() <= 1e-10
+        assert np.abs(r - reference.image_residual(cfg, x, P, pi)).max() <= 1e-9
+        z0 = np.concatenate([x, u])
+
+        def L(z):
+            return (lam @ reference.rk4(cfg, z[:9], z[9:], np.zeros(3), h, ns)
+                    + 0.5 * np.sum(reference.image_residual(cfg, z[:9], P, pi) ** 2))
+
+        def d2(i, j, s):
+            e_i, e_j = np.zeros(13), np.zeros(13)
+            e_i[i], e_j[j] = s, s
+            return (L(z0 + e_i + e_j) - L(z0 + e_i - e_j) - L(z0 - e_i + e_j)
+                    + L(z0 - e_i - e_j)) / (4 * s * s)
+
+        H = np.empty((13, 13))
+        for i in range(13):
+            for j in range(i, 13):
+                H[i, j] = H[j, i] = (4 * d2(i, j, 5e-3) - d2(i, j, 1e-2)) / 3
+        Hc = np.block([[Hxx, Hux.T], [Hux, Huu]])
+        assert np.abs(Hc - Hc.T).max() <= 1e-9 * (1 + np.abs(Hc).max())
+        assert np.abs(Hc - H).max() <= 1e-5 * (1 + np.abs(H).max())
