@@ -215,6 +215,9 @@ def experiment_figures(results: dict, out_dir: str | Path, tf_compare: float = 6
             ax.set_xlim(lo[0], hi[0])
             ax.set_ylim(lo[1], hi[1])
             ax.set_zlim(lo[2], hi[2])
+            ax.set_box_aspect(tuple(hi - lo))      # metres equal on all three axes
+            ax.view_init(elev=20, azim=-150)      # from behind the start, the tag ahead
+            ax.xaxis.set_major_locator(plt.MaxNLocator(3))
             ax.set_title(f"({'ab'[j]}) {m.upper()}, t_f = {tfc:g} s (o start, x goal)")
             ax.legend(loc="upper left")
         files.append(out / "trajectories_3d.png")
