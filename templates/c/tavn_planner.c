@@ -20,6 +20,7 @@
 #define REG_MAX 1e4
 #define NEWTON_TERMINAL_WEIGHT 1e7  /* convexifies the Riccati tail (solution unchanged) */
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
+#define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
 
@@ -381,6 +382,38 @@ static double stationarity(const tavn_planner *p)
     return m;
 }
 
+/* The KKT residual of the NLP itself at (X, U) with dynamics multipliers L, the model
+ * evaluated there (p->fx, p->st[].A, B, p->res, p->jac): max over the free variables of
+ * |∇_w (f + Σ L_{k+1}ᵀ(RK4(x_k, u_k) − x_{k+1}))|, an input at a bound (act: the active
+ * set of the step that reached it) counting only a wrong-signed gradient.  gmax: max of
+ * the objective's x-gradient, the scale of the tolerance. */
+static double kkt_at(const tavn_planner *p, double (*X)[NX], double (*U)[NU], double (*L)[NX],
+                     double *gmax)
+{
+    int k, i, j;
+    double m = 0.0, g, v;
+    *gmax = 0.0;
+    for (k = 0; k < N; ++k) {
+        const tavn_qp_stage *c = &p->st[k];
+        const double *J = p->jac[k], *r = p->res[k];
+        for (i = 0; i < NX && k > 0; ++i) {
+            g = tavn_planner_Q[i] * (X[k][i] - p->x_goal[i]) + J[2 * i] * r[0] + J[2 * i + 1] * r[1];
+            if (fabs(g) > *gmax) *gmax = fabs(g);
+            v = g - L[k][i];
+            for (j = 0; j < NX; ++j) v += c->A[j + NX * i] * L[k + 1][j];
+            if (fabs(v) > m) m = fabs(v);
+        }
+        for (i = 0; i < NU; ++i) {
+            v = tavn_planner_R[i] * (U[k][i] - tavn_planner_u_ref[i]);
+            for (j = 0; j < NX; ++j) v += c->B[j + NX * i] * L[k + 1][j];
+            if (c->act[i] < 0) v = v < 0.0 ? -v : 0.0;
+            else if (c->act[i] > 0) v = v > 0.0 ? v : 0.0;
+            if (fabs(v) > m) m = fabs(v);
+        }
+    }
+    return tavn_finite(m) ? m : HUGE_VAL;
+}
+
 /* + d I on the Hessian blocks of the free variables (Q_k for k >= 1, R_k). */
 static void shift_hessian(tavn_planner *p, double d)
 {
@@ -404,7 +437,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                        const double *target_w, double t_f)
 {
     static const double zero[NX] = {0};
-    int s = valid(p), k, i, it, ls, newton = 0, have = -1;
+    int s = valid(p), k, i, it, ls, newton = 0, have = -1, polish = 0, precheck, done = 0;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
     if (s) return s;
     p->iter = p->qp_iter = 0;
@@ -516,6 +549,10 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                 for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
             break;
         }
+        /* near a Newton solution the full step is evaluated with the plain model first
+         * and, when the merit accepts it, KKT-tested there: a converged point then needs
+         * no exact Hessian and no further QP (see the acceptance below) */
+        precheck = (newton || polish) && stat * stat <= PRECHECK * TAVN_PLANNER_TOL * (1.0 + gmax);
         if (p->mu < 1.1 * lam) p->mu = 2.0 * lam;
         D -= p->mu * dl1;
         phi0 = f + p->mu * dl1;
@@ -533,11 +570,11 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             if (ls == 0) {
                 /* the full step: evaluate the model there as the next linearisation needs
                  * it (exact Hessians with this QP's multipliers if it will use them) */
-                int nx_newton = newton || kkt <= switch_at * (1.0 + gmax);
+                int nx_newton = !precheck && (newton || kkt <= switch_at * (1.0 + gmax));
                 for (k = 0; k < N; ++k)
                     if (depth(p->xt[k], p->target) < DEPTH_MIN) break;
                 if (k < N) continue;
-                if (nx_newton && !newton) {
+                if (nx_newton && !newton && !polish) {
                     /* the switch to exact Hessians: the Gauss-Newton full step is often
                      * rejected there, so the merit is tested first with the plain model
                      * (RK4 ends, residuals) and the exact-Hessian evaluation, which
@@ -575,8 +612,39 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                     for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
                 if (kkt <= switch_at * (1.0 + gmax)) newton = 1;
                 f = ft;
+                if (precheck && alpha == 1.0) {
+                    double g2, d2, t2, k2 = kkt_at(p, p->x, p->u, p->lam, &g2);
+                    defects_evaluated(p->x, p->fx, &d2);
+                    terminal_gap(p, p->x[N], &t2);
+                    if (t2 > d2) d2 = t2;
+                    polish = 0;
+                    if (k2 <= TAVN_PLANNER_TOL * (1.0 + g2) && d2 <= FEAS_TOL) {
+                        p->kkt = k2 > d2 ? k2 : d2;
+                        p->defect = d2;
+                        p->iter = it + 1;
+                        done = 1;
+                    } else if (k2 <= TAVN_PLANNER_TOL * (1.0 + g2)) {
+                        /* stationary, a defect left: one Gauss-Newton step from this
+                         * evaluation restores feasibility (its step is tiny) */
+                        polish = 1;
+                        newton = 0;
+                        have = 0;
+                    } else {
+                        newton = 1;
+                        have = evaluate(p, p->x, p->u, 1, p->lam) ? -1 : 1;
+                    }
+                } else if (precheck) {
+                    polish = 0;   /* a shortened step: exact Hessians again */
+                    newton = 1;
+                }
                 break;
             }
+        }
+        if (done) break;
+        if (ls == MAX_BACKTRACK && polish) {
+            polish = 0;
+            newton = 1;
+            continue;
         }
         if (ls == MAX_BACKTRACK && newton) {
             newton = 0;
