@@ -14,7 +14,7 @@
 #define DEPTH_MIN 0.05      /* m: the target must stay this far in front of the camera */
 #define ARMIJO 1e-4
 #define MAX_BACKTRACK 30
-#define NEWTON_SWITCH 3e-1
+#define NEWTON_SWITCH 1e-1
 #define FEAS_TOL 1e-10      /* max |dynamics defect| and |x_N - x_goal| at convergence */
 #define REG_MIN 1e-4       /* exact-Hessian regularisation delta: first try, and below it 0 */
 #define REG_MAX 1e4
