@@ -17,7 +17,7 @@
 #define NEWTON_SWITCH 1e-1
 #define FEAS_TOL 1e-10      /* max |dynamics defect| and |x_N - x_goal| at convergence */
 #define REG_MIN 1e-4       /* exact-Hessian regularisation delta: first try, and below it 0 */
-#define REG_MAX 1e4
+#define REG_MAX 1e1        /* beyond it the exact Hessian is too far from convex: Gauss-Newton */
 #define NEWTON_TERMINAL_WEIGHT 1e7  /* convexifies the Riccati tail (solution unchanged) */
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 #define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
@@ -484,18 +484,19 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         s = tavn_qp_solve(&p->qp, p->st, zero);
         p->qp_iter += p->qp.iter;
         if (newton) {
-            /* inertia correction: an exact Hessian that is not positive definite on the
-             * reduced space (a Riccati pivot fails) gets + delta I, delta grown tenfold
-             * until the QP is convex; after a success delta shrinks for the next one */
-            double d = p->reg;
-            if (s == TAVN_OK) p->reg = p->reg > REG_MIN ? p->reg / 4.0 : 0.0;
-            while (s == TAVN_QP_SINGULAR && d < REG_MAX) {
-                double dn = d < REG_MIN ? REG_MIN : 10.0 * d;
-                shift_hessian(p, dn - d);
-                d = dn;
+            /* inertia correction (as IPOPT's): an exact Hessian that is not positive
+             * definite on the reduced space (a Riccati pivot fails) gets + delta I, from a
+             * third of the last successful delta, grown eightfold until the QP is convex */
+            double d = p->reg / 3.0, applied = 0.0;
+            if (d < REG_MIN) d = REG_MIN;
+            if (s == TAVN_OK) p->reg = p->reg / 3.0 > REG_MIN ? p->reg / 3.0 : 0.0;
+            while (s == TAVN_QP_SINGULAR && d <= REG_MAX) {
+                shift_hessian(p, d - applied);
+                applied = d;
                 s = tavn_qp_solve(&p->qp, p->st, zero);
                 p->qp_iter += p->qp.iter;
                 if (s == TAVN_OK) p->reg = d;
+                d *= 8.0;
             }
         }
         if (newton && s != TAVN_OK) {
