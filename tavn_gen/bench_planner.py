@@ -4,11 +4,11 @@ The planner is built (for ``--N`` if it differs from the config) into a temp dir
 problems are the paper-sim start with noisy goals (``load_scenario("paper-sim").goal``)
 at t_f ∈ {10.2, 7.5, 6.6, 5.1} s.  Each C solve is timed with ``time.perf_counter_ns``
 around the ctypes call alone (``Planner.last_solve_ns``; the call overhead is ~1 µs
-against milliseconds).  *Cold*: reset, start from the PBVS interpolation.  *Warm*: right
+against milliseconds).  *Cold*: reset, start from the minimum-jerk cold start.  *Warm*: right
 after a cold solve, the goal perturbed by ~5 cm / 1°, started from that solution.  The
 peer is IPOPT (MUMPS, the options of ``tavn_gen.planner``) on the identical NLP
-(``build_nlp(...).solve`` timed alone, NLP build excluded), from the same PBVS start as
-the cold C solve.
+(``build_nlp(...).solve`` timed alone, NLP build excluded), from the same start as the
+cold C solve (:func:`tavn_gen.initial_guess.minimum_jerk`).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import numpy as np
 from . import codegen
 from .binding import Planner
 from .config import load_config
-from .pbvs import interpolate
+from .initial_guess import minimum_jerk
 from .planner import build_nlp
 from .rotations import unwrap_near
 from .scenario import load_scenario
@@ -42,7 +42,7 @@ def _stats(v):
 def _ipopt(nlp, cfg, x0, xg, P, t_f):
     xg = xg.copy()
     xg[5] = unwrap_near(xg[5], x0[5])
-    pb = interpolate(x0, xg, t_f, nlp.N, g=cfg.model.g)
+    pb = minimum_jerk(x0, xg, t_f, nlp.N, g=cfg.model.g, u_min=cfg.u_min, u_max=cfg.u_max)
     p = nlp.params(xg, P, t_f / nlp.N, np.zeros(3))
     lbx, ubx = nlp.bounds(x0, xg)
     w0 = np.clip(nlp.pack_w(pb.x, pb.u), lbx, ubx)

@@ -364,6 +364,7 @@ class Planner:
         vp, ip, dp = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
         sig = {"init": [vp], "reset": [vp], "solve": [vp, _D, _D, _D, dp],
                "get_solution": [vp, ip, _D, _D], "set_guess": [vp, ip, _D, _D],
+               "cold_start": [vp, _D, _D, dp],
                "stats": [vp, ctypes.POINTER(ip), _D, _D, _D, ctypes.POINTER(ip)]}
         self._f = {}
         for name, args in sig.items():
@@ -374,8 +375,16 @@ class Planner:
         self.L.check("planner_init", self._f["init"](self._p))
 
     def reset(self):
-        """Drop the warm start: the next solve starts from the PBVS interpolation."""
+        """Drop the warm start: the next solve starts cold (see :meth:`cold_start`)."""
         self.L.check("planner_reset", self._f["reset"](self._p))
+
+    def cold_start(self, x0, x_goal, t_f: float):
+        """(X, U): the C planner's cold start for this problem (drops the warm start)."""
+        x0 = _vec(x0, self.nx, "x0")
+        xg = _vec(x_goal, self.nx, "x_goal")
+        self.L.check("planner_cold_start",
+                     self._f["cold_start"](self._p, _ptr(x0), _ptr(xg), float(t_f)))
+        return self._solution()
 
     def set_guess(self, X, U):
         """Initial guess for the next solve: X (N+1, nx), U (N, nu)."""
@@ -395,15 +404,7 @@ class Planner:
         t0 = time.perf_counter_ns()
         s = self._f["solve"](self._p, _ptr(x0), _ptr(xg), _ptr(tw), float(t_f))
         self.last_solve_ns = time.perf_counter_ns() - t0   # the C call alone (bench)
-        X = np.empty((self.N + 1, self.nx))
-        U = np.empty((self.N, self.nu))
-        x = np.empty(self.nx)
-        u = np.empty(self.nu)
-        for k in range(self.N + 1):
-            self._f["get_solution"](self._p, k, _ptr(x), _ptr(u) if k < self.N else _NULL)
-            X[k] = x
-            if k < self.N:
-                U[k] = u
+        X, U = self._solution()
         it, qpi = ctypes.c_int(), ctypes.c_int()
         kkt, obj, dfc = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()
         self._f["stats"](self._p, ctypes.byref(it), ctypes.byref(kkt), ctypes.byref(obj),
@@ -413,3 +414,15 @@ class Planner:
         if s < 0:
             raise TrackerError("planner_solve", s, sol.message, sol)
         return sol
+
+    def _solution(self):
+        X = np.empty((self.N + 1, self.nx))
+        U = np.empty((self.N, self.nu))
+        x = np.empty(self.nx)
+        u = np.empty(self.nu)
+        for k in range(self.N + 1):
+            self._f["get_solution"](self._p, k, _ptr(x), _ptr(u) if k < self.N else _NULL)
+            X[k] = x
+            if k < self.N:
+                U[k] = u
+        return X, U

@@ -27,6 +27,7 @@ import numpy as np
 from .camera import Camera
 from .config import NU, NX, Config
 from .model import projection_expr, rk4_expr
+from .initial_guess import minimum_jerk
 from .pbvs import interpolate
 from .rotations import unwrap_near
 from .trajectory import Trajectory
@@ -217,9 +218,9 @@ def _check_problem(cfg, x0, x_goal, target_world, t_f, f_ext):
     return x0, xg, P, t_f, fe
 
 
-def _init_guess(nlp: PlannerNLP, init: Trajectory | None, pbvs: Trajectory, t_nodes):
+def _init_guess(nlp: PlannerNLP, init: Trajectory | None, cold: Trajectory, t_nodes):
     if init is None:
-        return pbvs.x, pbvs.u
+        return cold.x, cold.u
     if not isinstance(init, Trajectory):
         raise PlannerError(f"init: expected a Trajectory, got {type(init).__name__}")
     if init.N == nlp.N and np.allclose(init.t, t_nodes, rtol=0, atol=1e-9):
@@ -256,7 +257,8 @@ def solve_ovs(cfg: Config, x0, x_goal, target_world, t_f: float, init: Trajector
     x0, xg, P, t_f, fe = _check_problem(cfg, x0, x_goal, target_world, t_f, f_ext)
     nlp = build_nlp(cfg, ipopt_options=ipopt_options)
     pbvs = interpolate(x0, xg, t_f, nlp.N, g=cfg.model.g)
-    xi, ui = _init_guess(nlp, init, pbvs, pbvs.t)
+    cold = minimum_jerk(x0, xg, t_f, nlp.N, g=cfg.model.g, u_min=cfg.u_min, u_max=cfg.u_max)
+    xi, ui = _init_guess(nlp, init, cold, pbvs.t)
     p = nlp.params(xg, P, t_f / nlp.N, fe)
     lbx, ubx = nlp.bounds(x0, xg)
     w0 = np.clip(nlp.pack_w(xi, ui), lbx, ubx)
@@ -268,7 +270,7 @@ def solve_ovs_c(planner, cfg: Config, x0, x_goal, target_world, t_f: float,
                 warm: bool = False) -> PlanResult:
     """The same NLP solved by the generated C planner (``tavn_gen.binding.Planner``).
 
-    Cold started from the PBVS interpolation unless ``warm`` (then from the planner's
+    Cold started (:mod:`tavn_gen.initial_guess`) unless ``warm`` (then from the planner's
     previous solution).  On a solve failure ``success`` is False and ``trajectory`` is
     the C planner's stored fallback, the PBVS interpolation.
     """

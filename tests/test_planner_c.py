@@ -164,3 +164,34 @@ def test_bad_inputs_are_api_errors(cfg, planner, bad):
     # a later valid solve still works
     planner.reset()
     assert planner.solve(sc.x0, sc.goal(cfg)[0], sc.goal(cfg)[1], 7.5).status == 0
+
+
+def test_cold_start_is_the_minimum_jerk_flight(cfg, planner):
+    """The C cold start equals its NumPy twin, and both are what they claim: at rest at
+    the ends, velocities the derivative of the positions, thrust T R(φ,θ,ψ) e3 = a + g e3."""
+    from tavn_gen.initial_guess import minimum_jerk
+    from tavn_gen.rotations import euler_to_R
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        x0 = np.array([*rng.uniform(-5, 5, 3), 0, 0, rng.uniform(-3, 3), 0, 0, 0])
+        xg = np.array([*rng.uniform(-5, 5, 3), 0, 0, rng.uniform(-3, 3), 0, 0, 0])
+        t_f = rng.uniform(4.0, 12.0)
+        X, U = planner.cold_start(x0, xg, t_f)
+        ref = minimum_jerk(x0, xg, t_f, cfg.planner.N, g=cfg.model.g,
+                           u_min=cfg.u_min, u_max=cfg.u_max)
+        assert np.allclose(X, ref.x, rtol=0, atol=1e-12)
+        assert np.allclose(U, ref.u, rtol=0, atol=1e-12)
+        N, h = cfg.planner.N, t_f / cfg.planner.N
+        assert np.all(X[0] == x0) and np.allclose(X[N, 6:9], 0.0, atol=1e-15)
+        assert abs(wrap_angle(X[N, 5] - xg[5])) < 1e-12
+        # central differences of the quintic positions: O(h²) from the velocities
+        dp = (X[2:, :3] - X[:-2, :3]) / (2 * h)
+        assert np.abs(dp - X[1:-1, 6:9]).max() <= 0.05 * max(1.0, np.abs(X[:, 6:9]).max())
+        tau = np.arange(N + 1) / N
+        sdd = 60 * tau * (1 - tau) * (1 - 2 * tau) / t_f**2
+        for k in range(1, N):
+            if np.any(U[k] <= cfg.u_min) or np.any(U[k] >= cfg.u_max):
+                continue
+            a = sdd[k] * (xg[:3] - x0[:3]) + [0, 0, cfg.model.g]
+            thrust = U[k, 3] * euler_to_R(X[k, 3], X[k, 4], X[k, 5])[:, 2]
+            assert np.allclose(thrust, a, rtol=0, atol=1e-9)

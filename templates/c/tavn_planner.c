@@ -165,7 +165,7 @@ static int eval_residual(const double *x, const double *P, double *r, double *J)
     return tavn_image_residual(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
-/* The PBVS interpolation from x0 to the goal: the fallback and the cold start.  With no
+/* The PBVS interpolation from x0 to the goal: the fallback.  With no
  * usable t_f (<= 0 or non-finite) the poses are interpolated at rest (zero velocities and
  * yaw rate), so that even an invalid call leaves a finite, in-bounds fallback. */
 static void interpolate(tavn_planner *p, const double *x0, double t_f)
@@ -189,6 +189,67 @@ static void interpolate(tavn_planner *p, const double *x0, double t_f)
     for (k = 0; k < N; ++k)
         for (i = 0; i < NU; ++i)
             p->u[k][i] = tavn_clampd(u[i], tavn_planner_u_min[i], tavn_planner_u_max[i]);
+}
+
+/* The cold start: the PBVS line flown with the minimum-jerk timing s(τ) = 10τ³ − 15τ⁴ + 6τ⁵
+ * (at rest at both ends), velocities from ṡ, roll, pitch and thrust from the acceleration
+ * s̈ (the body z axis along a + g e3 at the interpolated yaw; drag ignored) and
+ * the commands at those values.  Dynamically much closer than the PBVS poses, so the SQP
+ * needs fewer iterations; tavn_gen.initial_guess is its NumPy twin. */
+static void cold_start(tavn_planner *p, const double *x0, double t_f)
+{
+    int k, i;
+    double d[NX];
+    for (i = 0; i < NX; ++i) d[i] = p->x_goal[i] - x0[i];
+    for (k = 0; k <= N; ++k) {
+        double tau = (double)k / N, t2 = tau * tau, s, sd, sdd, ax, ay, az, psi, c, sn;
+        s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2);
+        sd = 30.0 * t2 * (1.0 - tau) * (1.0 - tau) / t_f;
+        sdd = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (t_f * t_f);
+        ax = sdd * d[0];
+        ay = sdd * d[1];
+        az = sdd * d[2] + tavn_planner_g;
+        psi = x0[5] + s * d[5];
+        c = cos(psi);
+        sn = sin(psi);
+        for (i = 0; i < 3; ++i) {
+            p->x[k][i] = x0[i] + s * d[i];
+            p->x[k][6 + i] = sd * d[i];
+        }
+        /* body z along (ax, ay, az) = a + g e3: in the yawed frame (b0, b1, az) */
+        p->x[k][4] = atan2(ax * c + ay * sn, az);
+        p->x[k][3] = atan2(ax * sn - ay * c, sqrt((ax * c + ay * sn) * (ax * c + ay * sn) + az * az));
+        p->x[k][5] = psi;
+        if (k < N) {
+            double u[NU];
+            u[0] = p->x[k][3];
+            u[1] = p->x[k][4];
+            u[2] = sd * d[5];
+            u[3] = sqrt(ax * ax + ay * ay + az * az);
+            for (i = 0; i < NU; ++i)
+                p->u[k][i] = tavn_clampd(u[i], tavn_planner_u_min[i], tavn_planner_u_max[i]);
+        }
+    }
+    for (i = 0; i < NX; ++i) {
+        p->x[0][i] = x0[i];
+        p->x[N][i] = p->x_goal[i];
+    }
+}
+
+int tavn_planner_cold_start(tavn_planner *p, const double *x0, const double *x_goal, double t_f)
+{
+    int s = valid(p), i;
+    if (s) return s;
+    if (!x0 || !x_goal) return TAVN_ERR_NULL;
+    if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX))) return s;
+    if (!tavn_finite(t_f)) return TAVN_ERR_NONFINITE_INPUT;
+    if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return TAVN_ERR_ARGUMENT;
+    for (i = 0; i < NX; ++i) p->x_goal[i] = x_goal[i];
+    p->x_goal[5] = x0[5] + tavn_wrap(x_goal[5] - x0[5]);
+    cold_start(p, x0, t_f);
+    p->warm = 0;
+    p->lam_warm = 0;
+    return TAVN_OK;
 }
 
 /* Objective of eq. 4 at (X, U); +Inf when the target leaves the half-space in front. */
@@ -455,7 +516,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     if (depth(p->x_goal, target_w) < DEPTH_MIN || depth(x0, target_w) < DEPTH_MIN)
         return fail(p, x0, t_f, TAVN_ERR_TARGET_BEHIND);
     if (!p->warm) {
-        interpolate(p, x0, t_f);
+        cold_start(p, x0, t_f);
         for (k = 0; k < N; ++k)
             for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
     }
@@ -465,6 +526,11 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     }
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL && p->warm) {   /* a warm start that loses the target: start cold */
+        cold_start(p, x0, t_f);
+        p->lam_warm = 0;
+        f = objective(p, p->x, p->u);
+    }
+    if (f == HUGE_VAL) {   /* the cold start's attitudes lose it: the level PBVS poses */
         interpolate(p, x0, t_f);
         p->lam_warm = 0;
         f = objective(p, p->x, p->u);

@@ -64,8 +64,12 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
 int tavn_planner_get_solution(const tavn_planner *p, int k, double *x, double *u);
 /* Initial guess for the next solve (k = 0..N; u ignored at N). */
 int tavn_planner_set_guess(tavn_planner *p, int k, const double *x, const double *u);
-/* Drop the warm start: the next solve starts from the PBVS interpolation. */
+/* Drop the warm start: the next solve starts cold (see tavn_planner_cold_start). */
 int tavn_planner_reset(tavn_planner *p);
+/* Fill the solution with the cold start for x0, x_goal, t_f (the PBVS line flown with
+ * minimum-jerk timing, attitudes and thrust from its acceleration) and drop the warm
+ * start; for inspection, a solve does this by itself. */
+int tavn_planner_cold_start(tavn_planner *p, const double *x0, const double *x_goal, double t_f);
 /* Statistics of the last solve (any pointer may be NULL). */
 int tavn_planner_stats(const tavn_planner *p, int *iterations, double *kkt, double *objective,
                        double *defect, int *qp_iterations);
