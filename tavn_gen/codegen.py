@@ -68,8 +68,9 @@ def model_functions(cfg: Config) -> list:
     t = cfg.tracker
     return [
         _dense(model.stage_sensitivities(cfg, t.rk4_substeps, t.dt), f"{p}_tracker_stage"),
-        _dense(model.stage_sensitivities(cfg, cfg.planner.rk4_substeps), f"{p}_planner_stage"),
         _dense(model.discrete_step(cfg, cfg.planner.rk4_substeps), f"{p}_planner_step"),
+        _dense(model.planner_gn_stage(cfg, cfg.planner.rk4_substeps), f"{p}_planner_gn",
+               cse=True),
         _dense(model.planner_newton_stage(cfg, cfg.planner.rk4_substeps), f"{p}_planner_newton",
                cse=True),
         _dense(model.dynamics(cfg), f"{p}_dynamics"),

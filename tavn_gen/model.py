@@ -176,6 +176,25 @@ def image_residual(cfg: Config) -> ca.Function:
                        ["x", "P_world", "p_i"], ["r", "J"])
 
 
+def planner_gn_stage(cfg: Config, substeps: int) -> ca.Function:
+    """(x, u, f_ext, h, P, p_i) -> (x⁺, A, B, r, J): one Gauss-Newton stage of the planner.
+
+    :func:`stage_sensitivities` and :func:`image_residual` in one function, so the
+    generated code computes the trigonometry of the attitude once for both.
+    """
+    x, u, f = symbols()
+    h = ca.SX.sym("h")
+    P = ca.SX.sym("P_world", 3)
+    pi = ca.SX.sym("p_i", 2)
+    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
+    r = sqrtH * (projection_expr(cfg, x, P) - pi)
+    xn = rk4_expr(cfg, x, u, f, h, substeps)
+    return ca.Function("planner_gn", [x, u, f, h, P, pi],
+                       [xn, ca.jacobian(xn, x), ca.jacobian(xn, u), r, ca.jacobian(r, x)],
+                       ["x", "u", "f_ext", "h", "P_world", "p_i"],
+                       ["x_next", "A", "B", "r", "J"])
+
+
 def planner_newton_stage(cfg: Config, substeps: int) -> ca.Function:
     """(x, u, f_ext, h, λ, P, p_i) -> (x⁺, A, B, Hxx, Hux, Huu, r, J): one Newton stage.
 

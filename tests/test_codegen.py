@@ -130,7 +130,7 @@ def _richardson(f, x, i, h=1e-2):
 def test_model_functions_match_numpy_reference(lib, cfg):
     rng = np.random.default_rng(9)
     stage = binding.ModelFunction(lib, "tracker_stage")
-    pstage = binding.ModelFunction(lib, "planner_stage")
+    gn = binding.ModelFunction(lib, "planner_gn")
     dyn = binding.ModelFunction(lib, "dynamics")
     img = binding.ModelFunction(lib, "image_residual")
     h, ns = cfg.tracker.dt, cfg.tracker.rk4_substeps
@@ -151,11 +151,19 @@ def test_model_functions_match_numpy_reference(lib, cfg):
         assert np.abs(A - A_ref).max() <= 1e-10
         assert np.abs(B - B_ref).max() <= 1e-10
         hp = 0.12
-        xn2, _, _ = pstage(x, u, fe, hp)
-        assert np.abs(xn2 - reference.rk4(cfg, x, u, fe, hp, cfg.planner.rk4_substeps)).max() <= 1e-10
         P = x[:3] + np.array([6.0, 1.0, -1.0])
         pi = np.array([376.0, 240.0])
+        xn2, A2, B2, r2, J2 = gn(x, u, fe, hp, P, pi)
+        nsp = cfg.planner.rk4_substeps
+        assert np.abs(xn2 - reference.rk4(cfg, x, u, fe, hp, nsp)).max() <= 1e-10
+        A2_ref = np.column_stack([_richardson(lambda z: reference.rk4(cfg, z, u, fe, hp, nsp), x, i)
+                                  for i in range(9)])
+        B2_ref = np.column_stack([_richardson(lambda z: reference.rk4(cfg, x, z, fe, hp, nsp), u, i)
+                                  for i in range(4)])
+        assert np.abs(A2 - A2_ref).max() <= 1e-10 and np.abs(B2 - B2_ref).max() <= 1e-10
         r, J = img(x, P, pi)
+        assert np.abs(r2 - r).max() <= 1e-12 * (1 + np.abs(r).max())
+        assert np.abs(J2 - J).max() <= 1e-12 * (1 + np.abs(J).max())
         r_ref = reference.image_residual(cfg, x, P, pi)
         assert np.abs(r - r_ref).max() <= 1e-10 * (1 + np.abs(r_ref).max())
         J_ref = np.column_stack([_richardson(lambda z: reference.image_residual(cfg, z, P, pi), x, i,

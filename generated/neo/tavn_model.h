@@ -35,24 +35,6 @@ int tavn_tracker_stage_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi
 #define tavn_tracker_stage_SZ_RES 3
 #define tavn_tracker_stage_SZ_IW 0
 #define tavn_tracker_stage_SZ_W 0
-int tavn_planner_stage(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int tavn_planner_stage_checkout(void);
-void tavn_planner_stage_release(int mem);
-void tavn_planner_stage_incref(void);
-void tavn_planner_stage_decref(void);
-casadi_int tavn_planner_stage_n_in(void);
-casadi_int tavn_planner_stage_n_out(void);
-casadi_real tavn_planner_stage_default_in(casadi_int i);
-const char* tavn_planner_stage_name_in(casadi_int i);
-const char* tavn_planner_stage_name_out(casadi_int i);
-const casadi_int* tavn_planner_stage_sparsity_in(casadi_int i);
-const casadi_int* tavn_planner_stage_sparsity_out(casadi_int i);
-int tavn_planner_stage_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int tavn_planner_stage_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define tavn_planner_stage_SZ_ARG 4
-#define tavn_planner_stage_SZ_RES 3
-#define tavn_planner_stage_SZ_IW 0
-#define tavn_planner_stage_SZ_W 0
 int tavn_planner_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int tavn_planner_step_checkout(void);
 void tavn_planner_step_release(int mem);
@@ -71,6 +53,24 @@ int tavn_planner_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define tavn_planner_step_SZ_RES 1
 #define tavn_planner_step_SZ_IW 0
 #define tavn_planner_step_SZ_W 0
+int tavn_planner_gn(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int tavn_planner_gn_checkout(void);
+void tavn_planner_gn_release(int mem);
+void tavn_planner_gn_incref(void);
+void tavn_planner_gn_decref(void);
+casadi_int tavn_planner_gn_n_in(void);
+casadi_int tavn_planner_gn_n_out(void);
+casadi_real tavn_planner_gn_default_in(casadi_int i);
+const char* tavn_planner_gn_name_in(casadi_int i);
+const char* tavn_planner_gn_name_out(casadi_int i);
+const casadi_int* tavn_planner_gn_sparsity_in(casadi_int i);
+const casadi_int* tavn_planner_gn_sparsity_out(casadi_int i);
+int tavn_planner_gn_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int tavn_planner_gn_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define tavn_planner_gn_SZ_ARG 6
+#define tavn_planner_gn_SZ_RES 5
+#define tavn_planner_gn_SZ_IW 0
+#define tavn_planner_gn_SZ_W 0
 int tavn_planner_newton(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int tavn_planner_newton_checkout(void);
 void tavn_planner_newton_release(int mem);

@@ -89,21 +89,27 @@ static double depth(const double *x, const double *P)
     return tavn_planner_R_bc[2] * b[0] + tavn_planner_R_bc[5] * b[1] + tavn_planner_R_bc[8] * b[2];
 }
 
-static int eval_stage(const double *x, const double *u, double h, double *xn, double *A, double *B)
+/* One Gauss-Newton stage: RK4 end xn, A, B and the image residual r with ∂r/∂x. */
+static int eval_gn(const double *x, const double *u, double h, const double *P, double *xn,
+                   double *A, double *B, double *r, double *J)
 {
     static const double zero3[3] = {0.0, 0.0, 0.0};
-    const casadi_real *arg[tavn_planner_stage_SZ_ARG + 1];
-    casadi_real *res[tavn_planner_stage_SZ_RES + 1];
-    casadi_int iw[tavn_planner_stage_SZ_IW + 1];
-    casadi_real w[tavn_planner_stage_SZ_W + 1];
+    const casadi_real *arg[tavn_planner_gn_SZ_ARG + 1];
+    casadi_real *res[tavn_planner_gn_SZ_RES + 1];
+    casadi_int iw[tavn_planner_gn_SZ_IW + 1];
+    casadi_real w[tavn_planner_gn_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
     arg[2] = zero3;
     arg[3] = &h;
+    arg[4] = P;
+    arg[5] = tavn_planner_pixel_target;
     res[0] = xn;
     res[1] = A;
     res[2] = B;
-    return tavn_planner_stage(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+    res[3] = r;
+    res[4] = J;
+    return tavn_planner_gn(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
 static int eval_step(const double *x, const double *u, double h, double *xn)
@@ -352,8 +358,8 @@ static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int newto
         if (newton)
             s = eval_newton(X[k], U[k], p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
                             p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
-        else if ((s = eval_stage(X[k], U[k], p->h, p->fx[k], c->A, c->B)) == 0)
-            s = eval_residual(X[k], p->target, p->res[k], p->jac[k]);
+        else
+            s = eval_gn(X[k], U[k], p->h, p->target, p->fx[k], c->A, c->B, p->res[k], p->jac[k]);
         if (s) return s;
     }
     return TAVN_OK;
