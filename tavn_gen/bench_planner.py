@@ -4,11 +4,17 @@ The planner is built (for ``--N`` if it differs from the config) into a temp dir
 problems are the paper-sim start with noisy goals (``load_scenario("paper-sim").goal``)
 at t_f ∈ {10.2, 7.5, 6.6, 5.1} s.  Each C solve is timed with ``time.perf_counter_ns``
 around the ctypes call alone (``Planner.last_solve_ns``; the call overhead is ~1 µs
-against milliseconds).  *Cold*: reset, start from the minimum-jerk cold start.  *Warm*: right
-after a cold solve, the goal perturbed by ~5 cm / 1°, started from that solution.  The
-peer is IPOPT (MUMPS, the options of ``tavn_gen.planner``) on the identical NLP
-(``build_nlp(...).solve`` timed alone, NLP build excluded), from the same start as the
-cold C solve (:func:`tavn_gen.initial_guess.minimum_jerk`).
+against milliseconds).  *Cold*: reset, start from the minimum-jerk cold start.  *Warm*:
+right after a cold solve, the goal perturbed by ~5 cm / 1°, started from that solution.
+The peer is IPOPT (MUMPS, the options of ``tavn_gen.planner``) on the identical NLP
+(``build_nlp(...).solve`` timed alone, NLP build excluded), started twice: from the same
+cold start as C (:func:`tavn_gen.initial_guess.minimum_jerk`) and from the PBVS poses;
+the ratio uses the faster of the two on each problem, so it never flatters C.
+
+``--random N`` adds N random problems (:func:`random_problem`: a target on a wall, an
+off-axis goal view, a start 4-12 m behind it, 1.5-3.5 m/s on average) solved cold by C
+and by IPOPT, and counts how often both converge to the same objective (0.1 %), C alone
+fails, or C finds the lower of two different local minima.
 """
 from __future__ import annotations
 
@@ -21,9 +27,12 @@ import numpy as np
 
 from . import codegen
 from .binding import Planner
+from .camera import Camera
 from .config import load_config
+from .goal import goal_pose, goal_state
 from .initial_guess import minimum_jerk
-from .planner import build_nlp
+from .pbvs import interpolate
+from .planner import build_nlp, solve_ovs
 from .rotations import unwrap_near
 from .scenario import load_scenario
 
@@ -39,15 +48,81 @@ def _stats(v):
     return float(np.median(v)), float(np.percentile(v, 95)), float(v.max())
 
 
-def _ipopt(nlp, cfg, x0, xg, P, t_f):
+def random_problem(cfg, rng):
+    """(x0, x_goal, target, t_f): a target on a wall, a goal view of it off the optical
+    axis (near the image edge), a start 4-12 m behind the goal, offset sideways and in
+    height, flown at 1.5-3.5 m/s on average.  Redrawn by the caller when the target is
+    not at least 1 m in front of the camera at the start."""
+    cam = Camera.from_config(cfg)
+    P = rng.uniform([-20, -20, 2], [20, 20, 12])
+    facing = rng.uniform(-np.pi, np.pi)
+    depth = rng.uniform(3.0, 6.0)
+    d = np.array([rng.uniform(-0.3, 0.3) * depth, rng.uniform(-0.25, 0.25) * depth, depth])
+    pg, yaw = goal_pose(cam, P, facing, d)
+    xg = goal_state(pg, yaw)
+    away = np.array([np.cos(facing), np.sin(facing), 0.0])
+    side = np.array([-np.sin(facing), np.cos(facing), 0.0])
+    p0 = pg + away * rng.uniform(4, 12) + side * rng.uniform(-6, 6) + [0, 0, rng.uniform(-3, 4)]
+    yaw0 = np.arctan2(P[1] - p0[1], P[0] - p0[0]) + rng.uniform(-0.3, 0.3)
+    x0 = np.array([*p0, 0, 0, yaw0, 0, 0, 0])
+    t_f = np.abs(p0 - pg).sum() / rng.uniform(1.5, 3.5)
+    return x0, xg, P, t_f
+
+
+def random_problems(cfg, n: int, seed: int):
+    """n problems of :func:`random_problem` from ``default_rng(seed)``, the target at least
+    1 m in front of the camera at the start."""
+    cam = Camera.from_config(cfg)
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        x0, xg, P, t_f = random_problem(cfg, rng)
+        if cam.point_in_camera(x0, P)[2] >= 1.0:
+            out.append((x0, xg, P, t_f))
+    return out
+
+
+def _ipopt(nlp, cfg, x0, xg, P, t_f, start):
     xg = xg.copy()
     xg[5] = unwrap_near(xg[5], x0[5])
-    pb = minimum_jerk(x0, xg, t_f, nlp.N, g=cfg.model.g, u_min=cfg.u_min, u_max=cfg.u_max)
+    if start == "cold":
+        w = minimum_jerk(x0, xg, t_f, nlp.N, g=cfg.model.g, u_min=cfg.u_min, u_max=cfg.u_max)
+    else:
+        w = interpolate(x0, xg, t_f, nlp.N, g=cfg.model.g)
     p = nlp.params(xg, P, t_f / nlp.N, np.zeros(3))
     lbx, ubx = nlp.bounds(x0, xg)
-    w0 = np.clip(nlp.pack_w(pb.x, pb.u), lbx, ubx)
+    w0 = np.clip(nlp.pack_w(w.x, w.u), lbx, ubx)
     _, f, stats, dt = nlp.solve(w0, p, lbx, ubx)
     return f, bool(stats.get("success")), int(stats.get("iter_count", -1)), dt
+
+
+def _robustness(cfg, pl, n: int):
+    """Cold C and IPOPT (same start) on n random problems: prints the counts and C times."""
+    _progress(f"{n} random problems, C and IPOPT")
+    cases = random_problems(cfg, n, seed=1)
+    same = c_lower = c_fail = ip_fail = other = 0
+    times = []
+    for x0, xg, P, t_f in cases:
+        pl.reset()
+        s = pl.solve(x0, xg, P, t_f)
+        times.append(pl.last_solve_ns * 1e-6)
+        ref = solve_ovs(cfg, x0, xg, P, t_f)
+        if not ref.success:
+            ip_fail += 1
+            c_fail += not s.success
+            continue
+        if not s.success:
+            c_fail += 1
+        elif abs(s.objective - ref.objective) <= 1e-3 * abs(ref.objective):
+            same += 1
+        elif s.objective < ref.objective:
+            c_lower += 1
+        else:
+            other += 1
+    m, p95, _ = _stats(times)
+    print(f"random problems (seed 1, n = {n}): same optimum as IPOPT {same}, C's local optimum "
+          f"lower {c_lower}, higher {other}; C failed {c_fail}, IPOPT failed {ip_fail}; "
+          f"C cold median {m:.2f} ms, p95 {p95:.2f} ms")
 
 
 def run(args) -> int:
@@ -57,9 +132,10 @@ def run(args) -> int:
     per_tf = max(1, -(-int(getattr(args, "solves", 52) or 52) // len(T_F)))
     sc = load_scenario("paper-sim")
     rng = np.random.default_rng(2026)
-    rec = {"cold": [], "warm": [], "ipopt": []}
-    it = {"cold": [], "warm": [], "ipopt": []}
-    fails = {"cold": 0, "warm": 0, "ipopt": 0}
+    names = ("cold", "warm", "ipopt", "ipopt_pbvs")
+    rec = {k: [] for k in names}
+    it = {k: [] for k in names}
+    fails = {k: 0 for k in names}
     rel = []
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
@@ -69,7 +145,7 @@ def run(args) -> int:
         pl = Planner(folder)
         _progress("building the IPOPT NLP (not timed)")
         nlp = build_nlp(cfg)
-        _progress(f"{per_tf * len(T_F)} cold + warm C solves and IPOPT solves")
+        _progress(f"{per_tf * len(T_F)} cold + warm C solves and IPOPT solves from two starts")
         for t_f in T_F:
             for _ in range(per_tf):
                 xg, P = sc.goal(cfg, rng)
@@ -78,12 +154,13 @@ def run(args) -> int:
                 rec["cold"].append(pl.last_solve_ns * 1e-6)
                 it["cold"].append(s.iterations)
                 fails["cold"] += not s.success
-                f_ip, ok, n_ip, dt = _ipopt(nlp, cfg, sc.x0, xg, P, t_f)
-                rec["ipopt"].append(dt * 1e3)
-                it["ipopt"].append(n_ip)
-                fails["ipopt"] += not ok
-                if ok and s.success:
-                    rel.append(abs(s.objective - f_ip) / abs(f_ip))
+                for name, start in (("ipopt", "cold"), ("ipopt_pbvs", "pbvs")):
+                    f_ip, ok, n_ip, dt = _ipopt(nlp, cfg, sc.x0, xg, P, t_f, start)
+                    rec[name].append(dt * 1e3)
+                    it[name].append(n_ip)
+                    fails[name] += not ok
+                    if ok and s.success and start == "cold":
+                        rel.append(abs(s.objective - f_ip) / abs(f_ip))
                 xg2 = xg.copy()
                 xg2[[0, 1, 2]] += rng.normal(0.0, 0.05, 3)
                 xg2[5] += rng.normal(0.0, 0.02)
@@ -91,20 +168,24 @@ def run(args) -> int:
                 rec["warm"].append(pl.last_solve_ns * 1e-6)
                 it["warm"].append(s2.iterations)
                 fails["warm"] += not s2.success
+        if getattr(args, "random", 0):
+            _robustness(cfg, pl, args.random)
     n = len(rec["cold"])
     print(f"tavn-gen bench planner: N = {cfg.planner.N}, RK4 substeps {cfg.planner.rk4_substeps}, "
           f"{n} problems (paper-sim, noisy goals, t_f in {list(T_F)} s)")
     print("C timed with perf_counter_ns around the ctypes call; IPOPT: PlannerNLP.solve alone")
-    print(f"{'':22s}{'median ms':>11s}{'p95 ms':>9s}{'max ms':>9s}{'iter med':>10s}{'iter max':>10s}"
-          f"{'failed':>8s}")
+    print(f"{'':30s}{'median ms':>11s}{'p95 ms':>9s}{'max ms':>9s}{'iter med':>10s}"
+          f"{'iter max':>10s}{'failed':>8s}")
     for name, label in (("cold", "C planner, cold"), ("warm", "C planner, warm"),
-                        ("ipopt", "IPOPT (MUMPS)")):
+                        ("ipopt", "IPOPT (MUMPS), same start"),
+                        ("ipopt_pbvs", "IPOPT (MUMPS), PBVS start")):
         m, p95, mx = _stats(rec[name])
-        print(f"{label:22s}{m:11.2f}{p95:9.2f}{mx:9.2f}{np.median(it[name]):10.0f}"
+        print(f"{label:30s}{m:11.2f}{p95:9.2f}{mx:9.2f}{np.median(it[name]):10.0f}"
               f"{max(it[name]):10d}{fails[name]:8d}")
-    ip = _stats(rec["ipopt"])[0]
-    print(f"ratio IPOPT / C (median): cold {ip / _stats(rec['cold'])[0]:.0f}x, "
-          f"warm {ip / _stats(rec['warm'])[0]:.0f}x")
+    best = np.minimum(rec["ipopt"], rec["ipopt_pbvs"])
+    ip = float(np.median(best))
+    print(f"ratio IPOPT / C (medians; IPOPT: the faster start per problem, median {ip:.2f} ms): "
+          f"cold {ip / _stats(rec['cold'])[0]:.0f}x, warm {ip / _stats(rec['warm'])[0]:.0f}x")
     if rel:
         print(f"same NLP: |f_C - f_IPOPT| / f_IPOPT max {max(rel):.1e} over {len(rel)} cold solves")
     print(f"sizeof({cfg.prefix}_planner) = {pl.sizeof} bytes")

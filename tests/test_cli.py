@@ -22,6 +22,8 @@ def test_help_lists_every_subcommand():
 @pytest.mark.parametrize("args,words", [
     (("bench", "tracker", "--N", "0"), ["--N", "[1, 500]"]),
     (("bench", "planner", "--steps", "0"), ["--steps"]),
+    (("bench", "planner", "--random", "-1"), ["--random", "[0, 10000]"]),
+    (("bench", "planner", "--solves", "0"), ["--solves", "[1, 10000]"]),
     (("plan", "--tf", "-1", "--out", "/tmp/x.json"), ["--tf", "(0, 1000]"]),
     (("experiment", "no-such-scenario"), ["no such file", "paper-sim"]),
     (("build", "--config", "/no/such.yaml"), ["no such file"]),

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from tavn_gen import binding, reference
+from tavn_gen.bench_planner import random_problem
 from tavn_gen.camera import Camera
-from tavn_gen.goal import goal_pose, goal_state
 from tavn_gen.pbvs import interpolate
 from tavn_gen.planner import solve_ovs
 from tavn_gen.rotations import wrap_angle
@@ -58,33 +58,12 @@ def test_paper_sim_matches_ipopt(cfg, planner, t_f):
     _check_against_ipopt(cfg, sol, sc.x0, xg, P, t_f)
 
 
-def _random_case(cfg, rng):
-    """A target on a wall, a goal view (off-axis: near the image edge), a start 6-18 m away."""
-    cam = Camera.from_config(cfg)
-    P = rng.uniform([-20, -20, 2], [20, 20, 12])
-    facing = rng.uniform(-np.pi, np.pi)
-    depth = rng.uniform(3.0, 6.0)
-    # d_T^C off the optical axis by up to ~35 % of the half-width / half-height
-    d = np.array([rng.uniform(-0.3, 0.3) * depth, rng.uniform(-0.25, 0.25) * depth, depth])
-    pg, yaw = goal_pose(cam, P, facing, d)
-    xg = goal_state(pg, yaw)
-    # start behind the goal (seen from the target), offset sideways and in height
-    away = np.array([np.cos(facing), np.sin(facing), 0.0])
-    side = np.array([-np.sin(facing), np.cos(facing), 0.0])
-    p0 = pg + away * rng.uniform(4, 12) + side * rng.uniform(-6, 6) + [0, 0, rng.uniform(-3, 4)]
-    yaw0 = np.arctan2(P[1] - p0[1], P[0] - p0[0]) + rng.uniform(-0.3, 0.3)
-    x0 = np.array([*p0, 0, 0, yaw0, 0, 0, 0])
-    dist = np.abs(p0 - pg).sum()
-    t_f = dist / rng.uniform(1.5, 3.5)
-    return x0, xg, P, t_f
-
-
 def test_random_cases_match_ipopt(cfg, planner):
     rng = np.random.default_rng(2026)
     cam = Camera.from_config(cfg)
     done = 0
     while done < 20:
-        x0, xg, P, t_f = _random_case(cfg, rng)
+        x0, xg, P, t_f = random_problem(cfg, rng)
         if cam.point_in_camera(x0, P)[2] < 1.0:
             continue
         planner.reset()

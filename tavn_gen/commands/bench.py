@@ -10,6 +10,11 @@ def add_arguments(p):
                    help="vehicle config YAML, or a built-in name (default: neo)")
     p.add_argument("--N", type=int, default=None, help="horizon (default: from the config)")
     p.add_argument("--steps", type=int, default=2000, help="closed-loop steps to time")
+    p.add_argument("--solves", type=int, default=52,
+                   help="planner: paper-sim problems to solve (default 52)")
+    p.add_argument("--random", type=int, default=0, metavar="N",
+                   help="planner: also solve N random problems with C and IPOPT and report "
+                        "how often they agree (default 0)")
 
 
 def run(args) -> int:
@@ -19,6 +24,10 @@ def run(args) -> int:
         raise ConfigError(f"--N = {args.N}: allowed [1, 500]")
     if not 1 <= args.steps <= 10_000_000:
         raise ConfigError(f"--steps = {args.steps}: allowed [1, 10000000]")
+    if not 1 <= args.solves <= 10_000:
+        raise ConfigError(f"--solves = {args.solves}: allowed [1, 10000]")
+    if not 0 <= args.random <= 10_000:
+        raise ConfigError(f"--random = {args.random}: allowed [0, 10000]")
     name = f"tavn_gen.bench_{args.target}"
     try:
         mod = importlib.import_module(name)
