@@ -97,22 +97,20 @@ def _ipopt(nlp, cfg, x0, xg, P, t_f, start):
 
 
 def _robustness(cfg, pl, n: int):
-    """Cold C and IPOPT (same start) on n random problems: prints the counts and C times."""
+    """Cold C and IPOPT (same start) on n random problems: a line with the counts."""
     _progress(f"{n} random problems, C and IPOPT")
     cases = random_problems(cfg, n, seed=1)
-    same = c_lower = c_fail = ip_fail = other = 0
+    same = c_lower = other = c_fail = ip_fail = both_fail = 0
     times = []
     for x0, xg, P, t_f in cases:
         pl.reset()
         s = pl.solve(x0, xg, P, t_f)
         times.append(pl.last_solve_ns * 1e-6)
         ref = solve_ovs(cfg, x0, xg, P, t_f)
-        if not ref.success:
-            ip_fail += 1
-            c_fail += not s.success
-            continue
-        if not s.success:
-            c_fail += 1
+        if not ref.success or not s.success:
+            both_fail += not ref.success and not s.success
+            c_fail += ref.success and not s.success
+            ip_fail += s.success and not ref.success
         elif abs(s.objective - ref.objective) <= 1e-3 * abs(ref.objective):
             same += 1
         elif s.objective < ref.objective:
@@ -120,8 +118,9 @@ def _robustness(cfg, pl, n: int):
         else:
             other += 1
     m, p95, _ = _stats(times)
-    print(f"random problems (seed 1, n = {n}): same optimum as IPOPT {same}, C's local optimum "
-          f"lower {c_lower}, higher {other}; C failed {c_fail}, IPOPT failed {ip_fail}; "
+    return (f"random problems (seed 1, n = {n}): same optimum as IPOPT {same}, C's local optimum "
+          f"lower {c_lower}, higher {other}; only C failed {c_fail}, only IPOPT {ip_fail}, "
+            f"both {both_fail}; "
           f"C cold median {m:.2f} ms, p95 {p95:.2f} ms")
 
 
@@ -168,8 +167,7 @@ def run(args) -> int:
                 rec["warm"].append(pl.last_solve_ns * 1e-6)
                 it["warm"].append(s2.iterations)
                 fails["warm"] += not s2.success
-        if getattr(args, "random", 0):
-            _robustness(cfg, pl, args.random)
+        robust = _robustness(cfg, pl, args.random) if getattr(args, "random", 0) else ""
     n = len(rec["cold"])
     print(f"tavn-gen bench planner: N = {cfg.planner.N}, RK4 substeps {cfg.planner.rk4_substeps}, "
           f"{n} problems (paper-sim, noisy goals, t_f in {list(T_F)} s)")
@@ -189,4 +187,6 @@ def run(args) -> int:
     if rel:
         print(f"same NLP: |f_C - f_IPOPT| / f_IPOPT max {max(rel):.1e} over {len(rel)} cold solves")
     print(f"sizeof({cfg.prefix}_planner) = {pl.sizeof} bytes")
+    if robust:
+        print(robust)
     return 0 if fails["cold"] == 0 and fails["warm"] == 0 else 1
