@@ -71,6 +71,8 @@ def model_functions(cfg: Config) -> list:
         _dense(model.discrete_step(cfg, cfg.planner.rk4_substeps), f"{p}_planner_step"),
         _dense(model.planner_gn_stage(cfg, cfg.planner.rk4_substeps), f"{p}_planner_gn",
                cse=True),
+        _dense(model.planner_kkt_stage(cfg, cfg.planner.rk4_substeps), f"{p}_planner_kkt",
+               cse=True),
         _dense(model.planner_newton_stage(cfg, cfg.planner.rk4_substeps), f"{p}_planner_newton",
                cse=True),
         _dense(model.dynamics(cfg), f"{p}_dynamics"),

@@ -195,6 +195,27 @@ def planner_gn_stage(cfg: Config, substeps: int) -> ca.Function:
                        ["x_next", "A", "B", "r", "J"])
 
 
+def planner_kkt_stage(cfg: Config, substeps: int) -> ca.Function:
+    """(x, u, f_ext, h, λ, P, p_i) -> (x⁺, ∇λᵀRK4, Jᵀr, r): a stage's share of the NLP's
+    KKT residual, by reverse-mode AD (half the work of the Jacobians A, B, J).
+
+    ∇λᵀRK4 = (Aᵀλ, Bᵀλ) over (x, u) with λ the next node's multiplier; Jᵀr = ∂(½|r|²)/∂x.
+    """
+    x, u, f = symbols()
+    h = ca.SX.sym("h")
+    lam = ca.SX.sym("lam", NX)
+    P = ca.SX.sym("P_world", 3)
+    pi = ca.SX.sym("p_i", 2)
+    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
+    r = sqrtH * (projection_expr(cfg, x, P) - pi)
+    xn = rk4_expr(cfg, x, u, f, h, substeps)
+    return ca.Function("planner_kkt", [x, u, f, h, lam, P, pi],
+                       [xn, ca.gradient(ca.dot(lam, xn), ca.vertcat(x, u)),
+                        ca.gradient(0.5 * ca.sumsqr(r), x), r],
+                       ["x", "u", "f_ext", "h", "lam", "P_world", "p_i"],
+                       ["x_next", "g_dyn", "g_img", "r"])
+
+
 def planner_newton_stage(cfg: Config, substeps: int) -> ca.Function:
     """(x, u, f_ext, h, λ, P, p_i) -> (x⁺, A, B, Hxx, Hux, Huu, r, J): one Newton stage.
 

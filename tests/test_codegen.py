@@ -217,3 +217,33 @@ def test_planner_newton_stage_matches_numpy(lib, cfg):
         Hc = np.block([[Hxx, Hux.T], [Hux, Huu]])
         assert np.abs(Hc - Hc.T).max() <= 1e-9 * (1 + np.abs(Hc).max())
         assert np.abs(Hc - H).max() <= 1e-5 * (1 + np.abs(H).max())
+
+
+@pytest.mark.compiler
+def test_planner_kkt_stage_matches_numpy(lib, cfg):
+    """tavn_planner_kkt: RK4 end, ∇_(x,u) λᵀRK4, ∂(½|r|²)/∂x and r against NumPy
+    (Richardson central differences of the reference RK4 and image residual)."""
+    fn = binding.ModelFunction(lib, "planner_kkt")
+    rng = np.random.default_rng(23)
+    ns = cfg.planner.rk4_substeps
+    pi = np.array(cfg.planner.pixel_target)
+    for _ in range(5):
+        x = np.concatenate([rng.normal(size=3) * 3, rng.uniform(-0.3, 0.3, 2),
+                            rng.uniform(-3, 3, 1), rng.normal(size=3)])
+        u = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-1, 1),
+                      rng.uniform(7, 14)])
+        h = rng.uniform(0.08, 0.2)
+        lam = rng.normal(size=9) * 50
+        R_IC, t_IC = Camera.from_config(cfg).camera_pose(x)
+        P = t_IC + R_IC @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(4, 10)])
+        xn, gdyn, gimg, r = fn(x, u, np.zeros(3), h, lam, P, pi)
+        assert np.abs(xn - reference.rk4(cfg, x, u, np.zeros(3), h, ns)).max() <= 1e-10
+        r_ref = reference.image_residual(cfg, x, P, pi)
+        assert np.abs(r - r_ref).max() <= 1e-9 * (1 + np.abs(r_ref).max())
+        z0 = np.concatenate([x, u])
+        Ld = lambda z: lam @ reference.rk4(cfg, z[:9], z[9:], np.zeros(3), h, ns)
+        Li = lambda z: 0.5 * np.sum(reference.image_residual(cfg, z, P, pi) ** 2)
+        g_ref = np.array([_richardson(Ld, z0, i) for i in range(13)])
+        gi_ref = np.array([_richardson(Li, x, i, h=1e-3) for i in range(9)])
+        assert np.abs(gdyn - g_ref).max() <= 1e-8 * (1 + np.abs(g_ref).max())
+        assert np.abs(gimg - gi_ref).max() <= 1e-7 * (1 + np.abs(gi_ref).max())

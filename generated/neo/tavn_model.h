@@ -71,6 +71,24 @@ int tavn_planner_gn_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define tavn_planner_gn_SZ_RES 5
 #define tavn_planner_gn_SZ_IW 0
 #define tavn_planner_gn_SZ_W 0
+int tavn_planner_kkt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int tavn_planner_kkt_checkout(void);
+void tavn_planner_kkt_release(int mem);
+void tavn_planner_kkt_incref(void);
+void tavn_planner_kkt_decref(void);
+casadi_int tavn_planner_kkt_n_in(void);
+casadi_int tavn_planner_kkt_n_out(void);
+casadi_real tavn_planner_kkt_default_in(casadi_int i);
+const char* tavn_planner_kkt_name_in(casadi_int i);
+const char* tavn_planner_kkt_name_out(casadi_int i);
+const casadi_int* tavn_planner_kkt_sparsity_in(casadi_int i);
+const casadi_int* tavn_planner_kkt_sparsity_out(casadi_int i);
+int tavn_planner_kkt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int tavn_planner_kkt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define tavn_planner_kkt_SZ_ARG 7
+#define tavn_planner_kkt_SZ_RES 4
+#define tavn_planner_kkt_SZ_IW 0
+#define tavn_planner_kkt_SZ_W 0
 int tavn_planner_newton(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int tavn_planner_newton_checkout(void);
 void tavn_planner_newton_release(int mem);

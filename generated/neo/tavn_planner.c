@@ -156,6 +156,29 @@ static int eval_newton(const double *x, const double *u, double h, const double 
     return tavn_planner_newton(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
+/* A stage's share of the KKT residual: RK4 end xn, (A, B)ᵀlam, Jᵀr and r. */
+static int eval_kkt(const double *x, const double *u, double h, const double *lam,
+                    const double *P, double *xn, double *gdyn, double *gimg, double *r)
+{
+    static const double zero3[3] = {0.0, 0.0, 0.0};
+    const casadi_real *arg[tavn_planner_kkt_SZ_ARG + 1];
+    casadi_real *res[tavn_planner_kkt_SZ_RES + 1];
+    casadi_int iw[tavn_planner_kkt_SZ_IW + 1];
+    casadi_real w[tavn_planner_kkt_SZ_W + 1];
+    arg[0] = x;
+    arg[1] = u;
+    arg[2] = zero3;
+    arg[3] = &h;
+    arg[4] = lam;
+    arg[5] = P;
+    arg[6] = tavn_planner_pixel_target;
+    res[0] = xn;
+    res[1] = gdyn;
+    res[2] = gimg;
+    res[3] = r;
+    return tavn_planner_kkt(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
+}
+
 /* r = H^½ (π(x, P) − p_i) and, when J is not NULL, ∂r/∂x (2 x NX, column-major). */
 static int eval_residual(const double *x, const double *P, double *r, double *J)
 {
@@ -345,19 +368,27 @@ static double terminal_gap(const tavn_planner *p, const double *xN, double *gmax
     return s;
 }
 
-/* The model at (X, U) for every stage: RK4 ends (p->fx), A, B (into the QP stages), the
- * image residual and its Jacobian, and with newton the Lagrangian Hessian blocks with the
- * multipliers L[k+1].  The line search evaluates its first (full-step) trial this way, so
- * an accepted full step needs no new model evaluation in the next linearisation. */
-static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int newton,
+#define EVAL_GN 0      /* RK4 ends, A, B, image residual and Jacobian */
+#define EVAL_NEWTON 1  /* and the Lagrangian Hessian blocks */
+#define EVAL_KKT 2     /* RK4 ends, residuals and the KKT test's gradients only */
+
+/* The model at (X, U) for every stage: RK4 ends (p->fx) and image residuals (p->res) in
+ * every mode; EVAL_GN/NEWTON: A, B (into the QP stages) and ∂r/∂x, NEWTON also the
+ * Lagrangian Hessian blocks with the multipliers L[k+1]; EVAL_KKT: (A, B)ᵀL[k+1] and Jᵀr.
+ * The line search evaluates its first (full-step) trial this way, so an accepted full
+ * step needs no new model evaluation in the next linearisation. */
+static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int mode,
                     double (*L)[NX])
 {
     int k, s;
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &p->st[k];
-        if (newton)
+        if (mode == EVAL_NEWTON)
             s = eval_newton(X[k], U[k], p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
                             p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
+        else if (mode == EVAL_KKT)
+            s = eval_kkt(X[k], U[k], p->h, L[k + 1], p->target, p->fx[k], p->gdyn[k],
+                         p->gimg[k], p->res[k]);
         else
             s = eval_gn(X[k], U[k], p->h, p->target, p->fx[k], c->A, c->B, p->res[k], p->jac[k]);
         if (s) return s;
@@ -370,7 +401,8 @@ static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int newto
 static int linearize(tavn_planner *p, int newton, int have)
 {
     int k, i, j, s;
-    if (!have && (s = evaluate(p, p->x, p->u, newton, p->lam)) != 0) return s;
+    if (!have && (s = evaluate(p, p->x, p->u, newton ? EVAL_NEWTON : EVAL_GN, p->lam)) != 0)
+        return s;
     for (k = 0; k <= N; ++k) {
         tavn_qp_stage *c = &p->st[k];
         const double *r, *J;
@@ -450,29 +482,26 @@ static double stationarity(const tavn_planner *p)
 }
 
 /* The KKT residual of the NLP itself at (X, U) with dynamics multipliers L, the model
- * evaluated there (p->fx, p->st[].A, B, p->res, p->jac): max over the free variables of
+ * evaluated there in EVAL_KKT mode (p->gdyn, p->gimg): max over the free variables of
  * |∇_w (f + Σ L_{k+1}ᵀ(RK4(x_k, u_k) − x_{k+1}))|, an input at a bound (act: the active
  * set of the step that reached it) counting only a wrong-signed gradient.  gmax: max of
  * the objective's x-gradient, the scale of the tolerance. */
 static double kkt_at(const tavn_planner *p, double (*X)[NX], double (*U)[NU], double (*L)[NX],
                      double *gmax)
 {
-    int k, i, j;
+    int k, i;
     double m = 0.0, g, v;
     *gmax = 0.0;
     for (k = 0; k < N; ++k) {
         const tavn_qp_stage *c = &p->st[k];
-        const double *J = p->jac[k], *r = p->res[k];
         for (i = 0; i < NX && k > 0; ++i) {
-            g = tavn_planner_Q[i] * (X[k][i] - p->x_goal[i]) + J[2 * i] * r[0] + J[2 * i + 1] * r[1];
+            g = tavn_planner_Q[i] * (X[k][i] - p->x_goal[i]) + p->gimg[k][i];
             if (fabs(g) > *gmax) *gmax = fabs(g);
-            v = g - L[k][i];
-            for (j = 0; j < NX; ++j) v += c->A[j + NX * i] * L[k + 1][j];
+            v = g - L[k][i] + p->gdyn[k][i];
             if (fabs(v) > m) m = fabs(v);
         }
         for (i = 0; i < NU; ++i) {
-            v = tavn_planner_R[i] * (U[k][i] - tavn_planner_u_ref[i]);
-            for (j = 0; j < NX; ++j) v += c->B[j + NX * i] * L[k + 1][j];
+            v = tavn_planner_R[i] * (U[k][i] - tavn_planner_u_ref[i]) + p->gdyn[k][NX + i];
             if (c->act[i] < 0) v = v < 0.0 ? -v : 0.0;
             else if (c->act[i] > 0) v = v > 0.0 ? v : 0.0;
             if (fabs(v) > m) m = fabs(v);
@@ -622,9 +651,10 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                 for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
             break;
         }
-        /* near a Newton solution the full step is evaluated with the plain model first
-         * and, when the merit accepts it, KKT-tested there: a converged point then needs
-         * no exact Hessian and no further QP (see the acceptance below) */
+        /* near a Newton solution the full step is evaluated for the KKT test only (RK4
+         * ends, residuals, reverse-mode gradients: EVAL_KKT) and, when the merit accepts
+         * it, tested there: a converged point then needs no exact Hessian, no Jacobians
+         * and no further QP (see the acceptance below) */
         precheck = (newton || polish) && stat * stat <= PRECHECK * TAVN_PLANNER_TOL * (1.0 + gmax);
         if (p->mu < 1.1 * lam) p->mu = 2.0 * lam;
         D -= p->mu * dl1;
@@ -663,12 +693,14 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                 }
                 for (k = 0; k <= N; ++k)
                     for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
-                if (evaluate(p, p->xt, p->ut, nx_newton, p->lamt)) continue;
+                if (evaluate(p, p->xt, p->ut,
+                             precheck ? EVAL_KKT : nx_newton ? EVAL_NEWTON : EVAL_GN, p->lamt))
+                    continue;
                 ft = objective_evaluated(p, p->xt, p->ut);
                 if (ft == HUGE_VAL) continue;
                 dt_l1 = defects_evaluated(p->xt, p->fx, &dt_max);
                 if (dt_l1 == HUGE_VAL) continue;
-                have = nx_newton;
+                have = precheck ? -1 : nx_newton;
             } else {
                 have = -1;
                 ft = objective(p, p->xt, p->ut);
@@ -697,14 +729,13 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                         p->iter = it + 1;
                         done = 1;
                     } else if (k2 <= TAVN_PLANNER_TOL * (1.0 + g2)) {
-                        /* stationary, a defect left: one Gauss-Newton step from this
-                         * evaluation restores feasibility (its step is tiny) */
+                        /* stationary, a defect left: one Gauss-Newton step restores
+                         * feasibility (its step is tiny) */
                         polish = 1;
                         newton = 0;
-                        have = 0;
                     } else {
                         newton = 1;
-                        have = evaluate(p, p->x, p->u, 1, p->lam) ? -1 : 1;
+                        have = evaluate(p, p->x, p->u, EVAL_NEWTON, p->lam) ? -1 : 1;
                     }
                 } else if (precheck) {
                     polish = 0;   /* a shortened step: exact Hessians again */

@@ -36,6 +36,8 @@ typedef struct tavn_planner {
     /* the model at the iterate (or the full-step trial): image residual, its Jacobian
      * (column-major 2 x NX) and the Lagrangian Hessian blocks (exact-Hessian phase) */
     double res[TAVN_PLANNER_N][2];
+    double gdyn[TAVN_PLANNER_N][TAVN_NX + TAVN_NU]; /* (A, B)ᵀ lam_{k+1}: the KKT test */
+    double gimg[TAVN_PLANNER_N][TAVN_NX];    /* Jᵀ r */
     double jac[TAVN_PLANNER_N][2 * TAVN_NX];
     double hxx[TAVN_PLANNER_N][TAVN_NX * TAVN_NX];
     double hux[TAVN_PLANNER_N][TAVN_NU * TAVN_NX];
