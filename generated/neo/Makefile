@@ -4,7 +4,7 @@
 # `make static` builds only the archive (targets without shared libraries).
 CC ?= cc
 AR ?= ar
-CFLAGS ?= -std=c99 -O3 -funroll-loops -fno-math-errno -Wall -Wextra -Wpedantic
+CFLAGS ?= -std=c99 -O3 -fno-math-errno -Wall -Wextra -Wpedantic
 PICFLAGS ?= -fPIC
 LDLIBS ?= -lm
 
