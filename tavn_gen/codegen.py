@@ -151,7 +151,8 @@ def manifest(cfg: Config, files: list) -> dict:
                     "u_min": list(cfg.limits.u_min), "u_max": list(cfg.limits.u_max),
                     "pixel_target": list(pl.pixel_target), "max_iter": pl.max_iter,
                     "qp_max_iter": pl.qp_max_iter, "tol": pl.tol, "t_f_max": PLANNER_TF_MAX,
-                    "method": "sqp_gauss_newton_then_exact_hessian_l1_merit_line_search",
+                    "newton_hessian_substeps": model.newton_hessian_substeps(pl.rk4_substeps),
+                    "method": "sqp_gauss_newton_then_newton_l1_merit_line_search",
                     "cost": "sum_k<N 1/2|x_k-x_N|^2_Q + 1/2|u_k-u_ref|^2_R + 1/2 e(x_k)'H e(x_k),"
                             " x_N = x_goal"},
         "functions": [{"name": f.name(),

@@ -180,11 +180,14 @@ def test_cli_build(tmp_path):
 
 @pytest.mark.compiler
 def test_planner_newton_stage_matches_numpy(lib, cfg):
-    """tavn_planner_newton: RK4 end, A, B, r, J and the exact Hessian of
-    λᵀRK4 + ½|r|², against the NumPy reference (second differences, Richardson)."""
+    """tavn_planner_newton: RK4 end, A, B, r, J and the Hessian of λᵀRK4 + ½|r|² (its
+    RK4 with the manifest's newton_hessian_substeps), against the NumPy reference (second
+    differences, Richardson)."""
     fn = binding.ModelFunction(lib, "planner_newton")
     rng = np.random.default_rng(17)
     ns = cfg.planner.rk4_substeps
+    hs = lib.manifest["planner"]["newton_hessian_substeps"]
+    assert hs == max(1, ns // 2)
     pi = np.array(cfg.planner.pixel_target)
     for _ in range(3):
         x = np.concatenate([rng.normal(size=3) * 3, rng.uniform(-0.3, 0.3, 2),
@@ -197,11 +200,17 @@ def test_planner_newton_stage_matches_numpy(lib, cfg):
         P = t_IC + R_IC @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(4, 10)])
         xn, A, B, Hxx, Hux, Huu, r, J = fn(x, u, np.zeros(3), h, lam, P, pi)
         assert np.abs(xn - reference.rk4(cfg, x, u, np.zeros(3), h, ns)).max() <= 1e-10
+        # A, B and J of the full model (the QP's constraints and gradients are exact)
+        A_ref = np.column_stack([_richardson(lambda z: reference.rk4(cfg, z, u, np.zeros(3), h, ns),
+                                             x, i) for i in range(9)])
+        B_ref = np.column_stack([_richardson(lambda z: reference.rk4(cfg, x, z, np.zeros(3), h, ns),
+                                             u, i) for i in range(4)])
+        assert np.abs(A - A_ref).max() <= 1e-10 and np.abs(B - B_ref).max() <= 1e-10
         assert np.abs(r - reference.image_residual(cfg, x, P, pi)).max() <= 1e-9
         z0 = np.concatenate([x, u])
 
         def L(z):
-            return (lam @ reference.rk4(cfg, z[:9], z[9:], np.zeros(3), h, ns)
+            return (lam @ reference.rk4(cfg, z[:9], z[9:], np.zeros(3), h, hs)
                     + 0.5 * np.sum(reference.image_residual(cfg, z[:9], P, pi) ** 2))
 
         def d2(i, j, s):
