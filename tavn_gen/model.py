@@ -176,19 +176,25 @@ def image_residual(cfg: Config) -> ca.Function:
                        ["x", "P_world", "p_i"], ["r", "J"])
 
 
+def _planner_stage(cfg: Config, substeps: int):
+    """Symbols (x, u, f_ext, h, λ, P, p_i) of a planner stage function, with its image
+    residual r = H^½(π(x, P) − p_i) and RK4 end x⁺."""
+    x, u, f = symbols()
+    h = ca.SX.sym("h")
+    lam = ca.SX.sym("lam", NX)
+    P = ca.SX.sym("P_world", 3)
+    pi = ca.SX.sym("p_i", 2)
+    r = ca.DM(np.sqrt(np.diag(cfg.H))) * (projection_expr(cfg, x, P) - pi)
+    return x, u, f, h, lam, P, pi, r, rk4_expr(cfg, x, u, f, h, substeps)
+
+
 def planner_gn_stage(cfg: Config, substeps: int) -> ca.Function:
     """(x, u, f_ext, h, P, p_i) -> (x⁺, A, B, r, J): one Gauss-Newton stage of the planner.
 
     :func:`stage_sensitivities` and :func:`image_residual` in one function, so the
     generated code computes the trigonometry of the attitude once for both.
     """
-    x, u, f = symbols()
-    h = ca.SX.sym("h")
-    P = ca.SX.sym("P_world", 3)
-    pi = ca.SX.sym("p_i", 2)
-    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
-    r = sqrtH * (projection_expr(cfg, x, P) - pi)
-    xn = rk4_expr(cfg, x, u, f, h, substeps)
+    x, u, f, h, _, P, pi, r, xn = _planner_stage(cfg, substeps)
     return ca.Function("planner_gn", [x, u, f, h, P, pi],
                        [xn, ca.jacobian(xn, x), ca.jacobian(xn, u), r, ca.jacobian(r, x)],
                        ["x", "u", "f_ext", "h", "P_world", "p_i"],
@@ -201,14 +207,7 @@ def planner_kkt_stage(cfg: Config, substeps: int) -> ca.Function:
 
     ∇λᵀRK4 = (Aᵀλ, Bᵀλ) over (x, u) with λ the next node's multiplier; Jᵀr = ∂(½|r|²)/∂x.
     """
-    x, u, f = symbols()
-    h = ca.SX.sym("h")
-    lam = ca.SX.sym("lam", NX)
-    P = ca.SX.sym("P_world", 3)
-    pi = ca.SX.sym("p_i", 2)
-    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
-    r = sqrtH * (projection_expr(cfg, x, P) - pi)
-    xn = rk4_expr(cfg, x, u, f, h, substeps)
+    x, u, f, h, lam, P, pi, r, xn = _planner_stage(cfg, substeps)
     return ca.Function("planner_kkt", [x, u, f, h, lam, P, pi],
                        [xn, ca.gradient(ca.dot(lam, xn), ca.vertcat(x, u)),
                         ca.gradient(0.5 * ca.sumsqr(r), x), r],
@@ -237,14 +236,7 @@ def planner_newton_stage(cfg: Config, substeps: int, hessian_substeps: int | Non
     residual with its Jacobian (as :func:`image_residual`).
     """
     hs = newton_hessian_substeps(substeps) if hessian_substeps is None else int(hessian_substeps)
-    x, u, f = symbols()
-    h = ca.SX.sym("h")
-    lam = ca.SX.sym("lam", NX)
-    P = ca.SX.sym("P_world", 3)
-    pi = ca.SX.sym("p_i", 2)
-    sqrtH = ca.DM(np.sqrt(np.diag(cfg.H)))
-    r = sqrtH * (projection_expr(cfg, x, P) - pi)
-    xn = rk4_expr(cfg, x, u, f, h, substeps)
+    x, u, f, h, lam, P, pi, r, xn = _planner_stage(cfg, substeps)
     Hz = rk4_lagrangian_hessian(cfg, x, u, f, h, hs, lam) + ca.diagcat(
         ca.hessian(0.5 * ca.sumsqr(r), x)[0], ca.SX(NU, NU))
     return ca.Function("planner_newton", [x, u, f, h, lam, P, pi],

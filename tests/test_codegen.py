@@ -178,6 +178,19 @@ def test_cli_build(tmp_path):
     assert (tmp_path / "libtavn.a").is_file() and (tmp_path / "libtavn.so").is_file()
 
 
+def _planner_stage_case(cfg, rng):
+    """(x, u, h, λ, P): a planner stage with the target 4-10 m in front of the camera."""
+    x = np.concatenate([rng.normal(size=3) * 3, rng.uniform(-0.3, 0.3, 2),
+                        rng.uniform(-3, 3, 1), rng.normal(size=3)])
+    u = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-1, 1),
+                  rng.uniform(7, 14)])
+    h = rng.uniform(0.08, 0.2)
+    lam = rng.normal(size=9) * 50
+    R_IC, t_IC = Camera.from_config(cfg).camera_pose(x)
+    P = t_IC + R_IC @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(4, 10)])
+    return x, u, h, lam, P
+
+
 @pytest.mark.compiler
 def test_planner_newton_stage_matches_numpy(lib, cfg):
     """tavn_planner_newton: RK4 end, A, B, r, J and the Hessian of λᵀRK4 + ½|r|² (its
@@ -190,14 +203,7 @@ def test_planner_newton_stage_matches_numpy(lib, cfg):
     assert hs == max(1, ns // 2)
     pi = np.array(cfg.planner.pixel_target)
     for _ in range(3):
-        x = np.concatenate([rng.normal(size=3) * 3, rng.uniform(-0.3, 0.3, 2),
-                            rng.uniform(-3, 3, 1), rng.normal(size=3)])
-        u = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-1, 1),
-                      rng.uniform(7, 14)])
-        h = rng.uniform(0.08, 0.2)
-        lam = rng.normal(size=9) * 50
-        R_IC, t_IC = Camera.from_config(cfg).camera_pose(x)
-        P = t_IC + R_IC @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(4, 10)])
+        x, u, h, lam, P = _planner_stage_case(cfg, rng)
         xn, A, B, Hxx, Hux, Huu, r, J = fn(x, u, np.zeros(3), h, lam, P, pi)
         assert np.abs(xn - reference.rk4(cfg, x, u, np.zeros(3), h, ns)).max() <= 1e-10
         # A, B and J of the full model (the QP's constraints and gradients are exact)
@@ -237,14 +243,7 @@ def test_planner_kkt_stage_matches_numpy(lib, cfg):
     ns = cfg.planner.rk4_substeps
     pi = np.array(cfg.planner.pixel_target)
     for _ in range(5):
-        x = np.concatenate([rng.normal(size=3) * 3, rng.uniform(-0.3, 0.3, 2),
-                            rng.uniform(-3, 3, 1), rng.normal(size=3)])
-        u = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-1, 1),
-                      rng.uniform(7, 14)])
-        h = rng.uniform(0.08, 0.2)
-        lam = rng.normal(size=9) * 50
-        R_IC, t_IC = Camera.from_config(cfg).camera_pose(x)
-        P = t_IC + R_IC @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(4, 10)])
+        x, u, h, lam, P = _planner_stage_case(cfg, rng)
         xn, gdyn, gimg, r = fn(x, u, np.zeros(3), h, lam, P, pi)
         assert np.abs(xn - reference.rk4(cfg, x, u, np.zeros(3), h, ns)).max() <= 1e-10
         r_ref = reference.image_residual(cfg, x, P, pi)
