@@ -174,3 +174,25 @@ def test_cold_start_is_the_minimum_jerk_flight(cfg, planner):
             a = sdd[k] * (xg[:3] - x0[:3]) + [0, 0, cfg.model.g]
             thrust = U[k, 3] * euler_to_R(X[k, 3], X[k, 4], X[k, 5])[:, 2]
             assert np.allclose(thrust, a, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", ["x0nan", "goalinf", "tf0", "tfnan"])
+def test_cold_start_bad_inputs_are_api_errors(cfg, planner, bad):
+    sc = load_scenario("paper-sim")
+    xg, _ = sc.goal(cfg)
+    x0, t_f = sc.x0.copy(), 6.6
+    if bad == "x0nan":
+        x0[2] = np.nan
+    elif bad == "goalinf":
+        xg = xg.copy()
+        xg[1] = np.inf
+    elif bad == "tf0":
+        t_f = 0.0
+    else:
+        t_f = float("nan")
+    with pytest.raises(binding.TrackerError) as e:
+        planner.cold_start(x0, xg, t_f)
+    assert e.value.status in (binding.ERR_ARGUMENT, binding.ERR_NONFINITE_INPUT)
+    from tavn_gen.initial_guess import minimum_jerk
+    with pytest.raises(ValueError):
+        minimum_jerk(x0, xg, t_f, cfg.planner.N)
