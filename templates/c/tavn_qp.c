@@ -899,8 +899,14 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     qp->iter = 0;
     qp->fallback = 0;
     s = active_set(qp, st, dx0);
-    if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER))
+    if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
+        /* the primal-dual sets wandered (often to nearly every bound): the multiplier
+         * method starts from the free set instead */
+        int k, a;
+        for (k = 0; k < qp->N; ++k)
+            for (a = 0; a < NU; ++a) st[k].act[a] = 0;
         s = dual_newton(qp, st, dx0);
+    }
     return s;
 }
 
