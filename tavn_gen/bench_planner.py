@@ -10,6 +10,8 @@ The peer is IPOPT (MUMPS, the options of ``tavn_gen.planner``) on the identical 
 (``build_nlp(...).solve`` timed alone, NLP build excluded), started twice: from the same
 cold start as C (:func:`tavn_gen.initial_guess.minimum_jerk`) and from the PBVS poses;
 the ratio uses the faster of the two on each problem, so it never flatters C.
+``--repeat K`` times every solve (C cold, C warm, IPOPT from each start) K times and
+keeps the fastest, against the noise of a shared machine.
 
 ``--random N`` adds N random problems (:func:`random_problem`: a target on a wall, an
 off-axis goal view, a start 4-12 m behind it, 1.5-3.5 m/s on average) solved cold by C
@@ -129,6 +131,7 @@ def run(args) -> int:
     if args.N is not None and args.N != cfg.planner.N:
         cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, N=int(args.N)))
     per_tf = max(1, -(-int(getattr(args, "solves", 52) or 52) // len(T_F)))
+    repeat = int(getattr(args, "repeat", 1) or 1)
     sc = load_scenario("paper-sim")
     rng = np.random.default_rng(2026)
     names = ("cold", "warm", "ipopt", "ipopt_pbvs")
@@ -148,30 +151,35 @@ def run(args) -> int:
         for t_f in T_F:
             for _ in range(per_tf):
                 xg, P = sc.goal(cfg, rng)
-                pl.reset()
-                s = pl.solve(sc.x0, xg, P, t_f)
-                rec["cold"].append(pl.last_solve_ns * 1e-6)
-                it["cold"].append(s.iterations)
-                fails["cold"] += not s.success
+                xg2 = xg.copy()
+                xg2[[0, 1, 2]] += rng.normal(0.0, 0.05, 3)
+                xg2[5] += rng.normal(0.0, 0.02)
+                # every timing is the fastest of `repeat` runs, for C and IPOPT alike
+                t_cold = t_warm = np.inf
+                for _ in range(repeat):
+                    pl.reset()
+                    s = pl.solve(sc.x0, xg, P, t_f)
+                    t_cold = min(t_cold, pl.last_solve_ns * 1e-6)
+                    s2 = pl.solve(sc.x0, xg2, P, t_f)
+                    t_warm = min(t_warm, pl.last_solve_ns * 1e-6)
+                for name, t, sol in (("cold", t_cold, s), ("warm", t_warm, s2)):
+                    rec[name].append(t)
+                    it[name].append(sol.iterations)
+                    fails[name] += not sol.success
                 for name, start in (("ipopt", "cold"), ("ipopt_pbvs", "pbvs")):
-                    f_ip, ok, n_ip, dt = _ipopt(nlp, cfg, sc.x0, xg, P, t_f, start)
-                    rec[name].append(dt * 1e3)
+                    runs = [_ipopt(nlp, cfg, sc.x0, xg, P, t_f, start) for _ in range(repeat)]
+                    f_ip, ok, n_ip, _ = runs[-1]
+                    rec[name].append(min(r[3] for r in runs) * 1e3)
                     it[name].append(n_ip)
                     fails[name] += not ok
                     if ok and s.success and start == "cold":
                         rel.append(abs(s.objective - f_ip) / abs(f_ip))
-                xg2 = xg.copy()
-                xg2[[0, 1, 2]] += rng.normal(0.0, 0.05, 3)
-                xg2[5] += rng.normal(0.0, 0.02)
-                s2 = pl.solve(sc.x0, xg2, P, t_f)
-                rec["warm"].append(pl.last_solve_ns * 1e-6)
-                it["warm"].append(s2.iterations)
-                fails["warm"] += not s2.success
         robust = _robustness(cfg, pl, args.random) if getattr(args, "random", 0) else ""
     n = len(rec["cold"])
     print(f"tavn-gen bench planner: N = {cfg.planner.N}, RK4 substeps {cfg.planner.rk4_substeps}, "
           f"{n} problems (paper-sim, noisy goals, t_f in {list(T_F)} s)")
-    print("C timed with perf_counter_ns around the ctypes call; IPOPT: PlannerNLP.solve alone")
+    print("C timed with perf_counter_ns around the ctypes call; IPOPT: PlannerNLP.solve alone"
+          + (f"; each the fastest of {repeat} runs" if repeat > 1 else ""))
     print(f"{'':30s}{'median ms':>11s}{'p95 ms':>9s}{'max ms':>9s}{'iter med':>10s}"
           f"{'iter max':>10s}{'failed':>8s}")
     for name, label in (("cold", "C planner, cold"), ("warm", "C planner, warm"),

@@ -12,6 +12,8 @@ def add_arguments(p):
     p.add_argument("--steps", type=int, default=2000, help="closed-loop steps to time")
     p.add_argument("--solves", type=int, default=52,
                    help="planner: paper-sim problems to solve (default 52)")
+    p.add_argument("--repeat", type=int, default=1, metavar="K",
+                   help="planner: time every solve K times and keep the fastest (default 1)")
     p.add_argument("--random", type=int, default=0, metavar="N",
                    help="planner: also solve N random problems with C and IPOPT and report "
                         "how often they agree (default 0)")
@@ -26,6 +28,8 @@ def run(args) -> int:
         raise ConfigError(f"--steps = {args.steps}: allowed [1, 10000000]")
     if not 1 <= args.solves <= 10_000:
         raise ConfigError(f"--solves = {args.solves}: allowed [1, 10000]")
+    if not 1 <= args.repeat <= 100:
+        raise ConfigError(f"--repeat = {args.repeat}: allowed [1, 100]")
     if not 0 <= args.random <= 10_000:
         raise ConfigError(f"--random = {args.random}: allowed [0, 10000]")
     name = f"tavn_gen.bench_{args.target}"
