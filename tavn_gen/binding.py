@@ -220,7 +220,9 @@ def qp_structs(nx: int, nu: int):
                     ("lam", d * nx), ("g", d * nu), ("act", ctypes.c_int * nu),
                     ("P", d * (nx * nx)), ("p", d * nx), ("K", d * (nu * nx)), ("k", d * nu),
                     ("L", d * (nu * nu)), ("Pi", d * (nx * nx)), ("Kn", d * (nu * nx)),
-                    ("Y", d * (nx * nx)), ("du_old", d * nu), ("d", d * nu), ("fix", d * nu)]
+                    ("Y", d * (nx * nx)), ("du_old", d * nu), ("d", d * nu),
+                    ("Rs", d * (nu * nu)), ("rs", d * nu), ("sl", d * nu), ("su", d * nu),
+                    ("zl", d * nu), ("zu", d * nu), ("fix", d * nu)]
 
     class Header(ctypes.Structure):
         _fields_ = [("N", ctypes.c_int), ("max_iter", ctypes.c_int), ("terminal", ctypes.c_int),

@@ -291,3 +291,28 @@ def test_partial_refactorisation_equals_full(lib, seed, terminal):
     full = _factorisation(qp)
     for name, v in full.items():
         np.testing.assert_allclose(part[name], v, rtol=1e-13, atol=1e-13, err_msg=name)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_terminal_with_many_active_bounds(lib, seed):
+    """Tight bounds and a terminal target over 30 stages: the primal-dual active set
+    wanders, the interior-point fallback (fallback 3) finds the bound set and the exact
+    active-set solve finishes; the result is the dense KKT solution of an optimal set."""
+    rng = np.random.default_rng(900 + seed)
+    N = 30
+    st = random_lq(rng, N, bound_scale=1.0)
+    for s in st:
+        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
+    dx0 = 2.0 * rng.normal(size=NX)
+    x = dx0.copy()
+    for k in range(N):
+        u = 0.95 * np.clip(3.0 * rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
+        x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+    qp = binding.QP(lib, N, max_iter=50)
+    load(qp, st)
+    qp.set_terminal(x)
+    assert qp.solve(dx0) == 0
+    sol = qp.solution()
+    assert sol["fallback"] == 3
+    assert np.abs(sol["dx"][N] - x).max() <= 1e-8 * (1.0 + np.abs(x).max())
+    assert check_kkt(sol, st, N, dx0, terminal=x) >= 20

@@ -63,6 +63,8 @@ typedef struct tavn_qp_stage {
     /* scratch (fallback paths) */
     double du_old[TAVN_NU];
     double d[TAVN_NU];
+    double Rs[TAVN_NU * TAVN_NU], rs[TAVN_NU];   /* interior point: R, r kept aside */
+    double sl[TAVN_NU], su[TAVN_NU], zl[TAVN_NU], zu[TAVN_NU]; /* slacks, multipliers */
     double fix[TAVN_NU];   /* act[] of the stage's current factorisation (as doubles) */
 } tavn_qp_stage;
 
@@ -75,7 +77,8 @@ typedef struct tavn_qp {
     /* statistics of the last solve */
     int iter;
     int factorizations;
-    int fallback;          /* 0 none, 1 primal active set (cycling), 2 multipliers on nu (terminal) */
+    int fallback;          /* 0 none, 1 primal active set (cycling), 2 multipliers on nu
+                            * (terminal), 3 interior point then active set (terminal) */
     double nu[TAVN_NX];
     double M[TAVN_NX * TAVN_NX]; /* LU of Y_N (terminal mode) */
     int piv[TAVN_NX];

@@ -891,6 +891,120 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     return s ? s : check_solution(qp, st);
 }
 
+/* Terminal mode, the first fallback when the primal-dual active set wanders: a
+ * primal-dual interior point on the input bounds (slacks s, multipliers z, s z = σμ with
+ * σ = 0.1, fraction to the boundary 0.995), each iteration one Riccati solve of the same
+ * QP with R + diag(z_l/s_l + z_u/s_u) and a shifted r, so the dynamics and dx_N = c hold
+ * exactly at every iterate; ~20-40 factorisations however many bounds are active, where
+ * the active-set paths need one per change.  Its converged bound set then starts the
+ * exact primal-dual active set, which finishes in one or two iterations.  The problem's
+ * R and r are restored on return. */
+#define IPM_MAX_ITER 60
+#define IPM_SIGMA 0.1
+#define IPM_TAU 0.995
+
+static void ipm_restore(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int k, i;
+    for (k = 0; k < qp->N; ++k) {
+        for (i = 0; i < NU * NU; ++i) st[k].R[i] = st[k].Rs[i];
+        for (i = 0; i < NU; ++i) st[k].r[i] = st[k].rs[i];
+    }
+}
+
+static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int N = qp->N, k, a, it, s = TAVN_OK;
+    double mu = 0.0, scale = 1.0;
+    for (k = 0; k < N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        for (a = 0; a < NU * NU; ++a) c->Rs[a] = c->R[a];
+        for (a = 0; a < NU; ++a) {
+            double w = c->ub[a] - c->lb[a];
+            c->rs[a] = c->r[a];
+            c->act[a] = 0;
+            c->du[a] = 0.5 * (c->lb[a] + c->ub[a]);
+            c->sl[a] = c->su[a] = w > 2e-2 ? 0.5 * w : 1e-2;
+            c->zl[a] = c->zu[a] = 1.0 + fabs(c->r[a]);
+            if (fabs(c->Rs[a + NU * a]) > scale) scale = fabs(c->Rs[a + NU * a]);
+        }
+    }
+    for (it = 0; it < IPM_MAX_ITER; ++it) {
+        double alpha = 1.0, gap = 0.0, res = 0.0;
+        for (k = 0; k < N; ++k)
+            for (a = 0; a < NU; ++a)
+                gap += st[k].sl[a] * st[k].zl[a] + st[k].su[a] * st[k].zu[a];
+        mu = gap / (2.0 * N * NU);
+        /* the barrier-modified QP: R + D, r~ (see the derivation in the README) */
+        for (k = 0; k < N; ++k) {
+            tavn_qp_stage *c = &st[k];
+            for (a = 0; a < NU * NU; ++a) c->R[a] = c->Rs[a];
+            for (a = 0; a < NU; ++a) {
+                double dl = c->zl[a] / c->sl[a], dh = c->zu[a] / c->su[a];
+                double pl = c->du[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->du[a] - c->su[a];
+                double cl = IPM_SIGMA * mu - c->sl[a] * c->zl[a];
+                double ch = IPM_SIGMA * mu - c->su[a] * c->zu[a];
+                c->R[a + NU * a] += dl + dh;
+                c->r[a] = c->rs[a] - c->zl[a] + c->zu[a] - (cl - c->zl[a] * pl) / c->sl[a]
+                          + (ch - c->zu[a] * ph) / c->su[a] - (dl + dh) * c->du[a];
+                c->d[a] = c->du[a];   /* the current du */
+            }
+        }
+        if ((s = factor(qp, st)) != 0) break;
+        solve_fixed(qp, st, dx0);
+        /* Δdu = du_new - du; Δs, Δz; the step to the boundary */
+        for (k = 0; k < N; ++k) {
+            tavn_qp_stage *c = &st[k];
+            for (a = 0; a < NU; ++a) {
+                double dd = c->du[a] - c->d[a];
+                double pl = c->d[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->d[a] - c->su[a];
+                double dsl = dd + pl, dsu = ph - dd;
+                double dzl = (IPM_SIGMA * mu - c->sl[a] * c->zl[a] - c->zl[a] * dsl) / c->sl[a];
+                double dzu = (IPM_SIGMA * mu - c->su[a] * c->zu[a] - c->zu[a] * dsu) / c->su[a];
+                if (dsl < 0.0 && -IPM_TAU * c->sl[a] / dsl < alpha) alpha = -IPM_TAU * c->sl[a] / dsl;
+                if (dsu < 0.0 && -IPM_TAU * c->su[a] / dsu < alpha) alpha = -IPM_TAU * c->su[a] / dsu;
+                if (dzl < 0.0 && -IPM_TAU * c->zl[a] / dzl < alpha) alpha = -IPM_TAU * c->zl[a] / dzl;
+                if (dzu < 0.0 && -IPM_TAU * c->zu[a] / dzu < alpha) alpha = -IPM_TAU * c->zu[a] / dzu;
+                c->du_old[a] = dd;   /* keep Δdu */
+            }
+        }
+        for (k = 0; k < N; ++k) {
+            tavn_qp_stage *c = &st[k];
+            for (a = 0; a < NU; ++a) {
+                double dd = c->du_old[a];
+                double pl = c->d[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->d[a] - c->su[a];
+                double dsl = dd + pl, dsu = ph - dd;
+                double dzl = (IPM_SIGMA * mu - c->sl[a] * c->zl[a] - c->zl[a] * dsl) / c->sl[a];
+                double dzu = (IPM_SIGMA * mu - c->su[a] * c->zu[a] - c->zu[a] * dsu) / c->su[a];
+                c->du[a] = c->d[a] + alpha * dd;
+                c->sl[a] += alpha * dsl;
+                c->su[a] += alpha * dsu;
+                c->zl[a] += alpha * dzl;
+                c->zu[a] += alpha * dzu;
+                pl = c->du[a] - c->lb[a] - c->sl[a];
+                ph = c->ub[a] - c->du[a] - c->su[a];
+                if (fabs(pl) > res) res = fabs(pl);
+                if (fabs(ph) > res) res = fabs(ph);
+            }
+        }
+        qp->iter++;
+        if (!(mu - mu == 0.0)) { s = TAVN_NONFINITE_RESULT; break; }
+        if (mu <= 1e-9 * scale && res <= 1e-9) break;
+    }
+    ipm_restore(qp, st);
+    qp->factored = 0;
+    if (s) return s;
+    if (it == IPM_MAX_ITER) return TAVN_QP_MAX_ITER;
+    /* the bound set of the interior solution: a bound is active where its slack is
+     * smaller than its multiplier */
+    for (k = 0; k < N; ++k)
+        for (a = 0; a < NU; ++a) {
+            tavn_qp_stage *c = &st[k];
+            c->act[a] = c->sl[a] < c->zl[a] ? -1 : (c->su[a] < c->zu[a] ? 1 : 0);
+        }
+    return TAVN_OK;
+}
+
 int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
     int s;
@@ -899,6 +1013,22 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     qp->iter = 0;
     qp->fallback = 0;
     s = active_set(qp, st, dx0);
+    if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
+        int iter = qp->iter;
+        qp->iter = 0;
+        if (interior_point(qp, st, dx0) == TAVN_OK) {
+            iter += qp->iter;
+            qp->iter = 0;
+            s = active_set(qp, st, dx0);
+            qp->iter += iter;
+            if (s == TAVN_OK) {
+                qp->fallback = 3;
+                return s;
+            }
+        } else {
+            qp->iter += iter;
+        }
+    }
     if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
         /* the primal-dual sets wandered (often to nearly every bound): the multiplier
          * method starts from the free set instead */
