@@ -12,8 +12,10 @@
  * longer changes; each change refactors only the stages up to the last changed one
  * (the later ones' factorisation does not depend on it).  A repeated active set (cycling) switches to a primal active-set
  * method with projected face steps (monotone objective); with the terminal constraint,
- * a failed or cycling solve switches to the method of multipliers on dx_N = c (inner
- * box QPs without it), finished by an exact solve of the final active set.
+ * a failed or cycling solve first runs a primal-dual interior point on the bounds (one
+ * Riccati solve per iteration, ~25-45 in all) whose bound set starts the exact active
+ * set again, and if that fails the method of multipliers on dx_N = c (inner box QPs
+ * without it), finished by an exact solve of the final active set.
  * The terminal constraint uses the affine dependence on its multiplier nu (9 extra
  * right-hand sides through the backward pass, which also accumulates dx_N/dnu, then
  * a pivoted LU of a 9x9 system).
