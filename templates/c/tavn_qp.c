@@ -733,7 +733,7 @@ static int check_solution(const tavn_qp *qp, const tavn_qp_stage *st)
 /* Active-set iterations from the current factorisation. */
 static int active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
-    int s, i;
+    int s, i, prev = qp->N * NU + 1, grow = 0;
     if (!qp->factored) {
         s = tavn_qp_factor(qp, st);
         if (s) return s;
@@ -742,10 +742,15 @@ static int active_set(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     qp->hist[qp->nhist++] = act_hash(qp, st);
     while (1) {
         unsigned long long h;
-        int seen = 0;
+        int seen = 0, changes;
         solve_fixed(qp, st, dx0);
-        if (update_active(qp, st) == 0) break;
+        if ((changes = update_active(qp, st)) == 0) break;
         qp->factored = 0;
+        /* terminal mode: more changes twice in a row is the primal-dual update diverging
+         * (the interior point takes over, see tavn_qp_solve_factored) */
+        grow = changes > prev ? grow + 1 : 0;
+        prev = changes;
+        if (qp->terminal && grow >= 2) return CYCLE;
         if (qp->iter >= qp->max_iter) {
             project(qp, st);
             simulate(qp, st, dx0);
