@@ -85,6 +85,15 @@ def dense_kkt(st, N, dx0, fixed=None, terminal=None):
     return dx, du, gfix
 
 
+def reachable_target(rng, st, N, dx0, spread=1.0, shrink=0.5):
+    """dx_N of a feasible input sequence (shrink * clip(spread * noise) per stage)."""
+    x = dx0.copy()
+    for k in range(N):
+        u = shrink * np.clip(spread * rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
+        x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+    return x
+
+
 def load(qp, st):
     for k, s in enumerate(st):
         qp.set_stage(k, **s)
@@ -152,11 +161,7 @@ def test_terminal_constraint(lib, seed):
     for s in st:
         s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
     dx0 = rng.normal(size=NX)
-    # a reachable target: simulate a feasible input sequence
-    x = dx0.copy()
-    for k in range(N):
-        u = 0.5 * np.clip(rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
-        x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+    x = reachable_target(rng, st, N, dx0)
     qp = binding.QP(lib, N, max_iter=50)
     load(qp, st)
     qp.set_terminal(x)
@@ -275,10 +280,7 @@ def test_partial_refactorisation_equals_full(lib, seed, terminal):
     load(qp, st)
     x = None
     if terminal:
-        x = dx0.copy()
-        for k in range(N):
-            u = 0.9 * np.clip(2.0 * rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
-            x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+        x = reachable_target(rng, st, N, dx0, spread=2.0, shrink=0.9)
         qp.set_terminal(x)
     assert qp.solve(dx0) == 0
     sol = qp.solution()
@@ -304,10 +306,7 @@ def test_terminal_with_many_active_bounds(lib, seed):
     for s in st:
         s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
     dx0 = 2.0 * rng.normal(size=NX)
-    x = dx0.copy()
-    for k in range(N):
-        u = 0.95 * np.clip(3.0 * rng.normal(size=NU), st[k]["lb"], st[k]["ub"])
-        x = st[k]["A"] @ x + st[k]["B"] @ u + st[k]["b"]
+    x = reachable_target(rng, st, N, dx0, spread=3.0, shrink=0.95)
     qp = binding.QP(lib, N, max_iter=50)
     load(qp, st)
     qp.set_terminal(x)
