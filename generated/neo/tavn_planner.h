@@ -5,11 +5,13 @@
  *   s.t. x_0 = x0, x_{k+1} = RK4(x_k, u_k, t_f/N), x_N = x_goal, u_min <= u_k <= u_max
  *
  * Method: SQP with a Gauss-Newton Hessian (the image term is a least-squares
- * residual), each QP solved by the Riccati active-set solver of tavn_qp with its
+ * residual), then near the solution Newton steps with the Lagrangian Hessian (inertia
+ * corrected), each QP solved by the Riccati active-set solver of tavn_qp with its
  * exact terminal equality, globalised by a backtracking line search on the l1 merit
  * function f + mu*|defects|_1.  Warm start: the previous solution (after a solve or
- * tavn_planner_set_guess), else the PBVS interpolation; after a converged solve also its
- * multipliers, and the next solve uses exact Hessians from its first iteration.
+ * tavn_planner_set_guess), else the cold start (tavn_planner_cold_start); after a
+ * converged solve also its multipliers, and the next solve takes Newton steps from its
+ * first iteration.
  *
  * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
  * non-zero status the stored solution is the PBVS interpolation from x0 to x_goal
@@ -34,7 +36,7 @@ typedef struct tavn_planner {
     double lam[TAVN_PLANNER_N + 1][TAVN_NX];  /* dynamics multipliers of the last QP */
     double lamt[TAVN_PLANNER_N + 1][TAVN_NX]; /* the QP's multipliers for the full-step trial */
     /* the model at the iterate (or the full-step trial): image residual, its Jacobian
-     * (column-major 2 x NX) and the Lagrangian Hessian blocks (exact-Hessian phase) */
+     * (column-major 2 x NX) and the Lagrangian Hessian blocks (Newton phase) */
     double res[TAVN_PLANNER_N][2];
     double gdyn[TAVN_PLANNER_N][TAVN_NX + TAVN_NU]; /* (A, B)ᵀ lam_{k+1}: the KKT test */
     double gimg[TAVN_PLANNER_N][TAVN_NX];    /* Jᵀ r */
@@ -46,7 +48,7 @@ typedef struct tavn_planner {
     double target[3];
     double h;                                /* t_f / N */
     double mu;                               /* l1 merit penalty */
-    double reg;                              /* exact-Hessian regularisation delta */
+    double reg;                              /* Newton-phase regularisation delta */
     double objective;
     double kkt;                              /* final KKT residual (inf-norm) */
     double defect;                           /* final max |dynamics defect| */

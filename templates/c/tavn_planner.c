@@ -16,8 +16,8 @@
 #define MAX_BACKTRACK 30
 #define NEWTON_SWITCH 1e-1
 #define FEAS_TOL 1e-10      /* max |dynamics defect| and |x_N - x_goal| at convergence */
-#define REG_MIN 1e-4       /* exact-Hessian regularisation delta: first try, and below it 0 */
-#define REG_MAX 1e1        /* beyond it the exact Hessian is too far from convex: Gauss-Newton */
+#define REG_MIN 1e-4       /* Newton-Hessian regularisation delta: first try, and below it 0 */
+#define REG_MAX 1e1        /* beyond it the Hessian is too far from convex: Gauss-Newton */
 #define NEWTON_TERMINAL_WEIGHT 1e7  /* convexifies the Riccati tail (solution unchanged) */
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 #define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
@@ -127,8 +127,8 @@ static int eval_step(const double *x, const double *u, double h, double *xn)
     return tavn_planner_step(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
-/* One exact-Hessian (Newton) stage: RK4 end xn, A, B, the blocks of ∇² of
- * λᵀRK4(x, u) + ½|r(x)|², and r, ∂r/∂x, in one call (shared RK4 and trigonometry). */
+/* One Newton stage: RK4 end xn, A, B, the blocks of ∇² of λᵀRK4(x, u) + ½|r(x)|² (its
+ * RK4 with newton_hessian_substeps, see tavn_gen.model), and r, ∂r/∂x, in one call. */
 static int eval_newton(const double *x, const double *u, double h, const double *lam,
                        const double *P, double *xn, double *A, double *B, double *Hxx,
                        double *Hux, double *Huu, double *r, double *J)
@@ -396,7 +396,7 @@ static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int mode,
     return TAVN_OK;
 }
 
-/* Build the QP at the iterate (Gauss-Newton, or with newton the exact Hessian); have:
+/* Build the QP at the iterate (Gauss-Newton, or with newton the Newton Hessian); have:
  * the model is already evaluated there (evaluate, same newton). */
 static int linearize(tavn_planner *p, int newton, int have)
 {
@@ -446,7 +446,7 @@ static int linearize(tavn_planner *p, int newton, int have)
 
 /* Terminal cost ½ rho |dx_N - c|²: the elastic penalty without the terminal constraint;
  * with it, a regularisation that leaves the solution unchanged but keeps the Riccati
- * tail convex when exact Hessians make the stage blocks indefinite. */
+ * tail convex when Newton Hessians make the stage blocks indefinite. */
 static void terminal_weight(tavn_planner *p, const double *c, double rho)
 {
     int i;
@@ -573,7 +573,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     if (f == HUGE_VAL) return fail(p, x0, t_f, TAVN_PLANNER_TARGET_LOST);
     p->mu = 0.0;
     p->reg = 0.0;
-    /* a warm start from a converged solve has its multipliers: exact Hessians at once */
+    /* a warm start from a converged solve has its multipliers: Newton steps at once */
     newton = p->warm && p->lam_warm;
     p->lam_warm = 0;
     for (it = 0; it < TAVN_PLANNER_MAX_ITER; ++it) {
@@ -585,7 +585,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         s = tavn_qp_solve(&p->qp, p->st, zero);
         p->qp_iter += p->qp.iter;
         if (newton) {
-            /* inertia correction (as IPOPT's): an exact Hessian that is not positive
+            /* inertia correction (as IPOPT's): a Hessian that is not positive
              * definite on the reduced space (a Riccati pivot fails) gets + delta I, from a
              * third of the last successful delta, grown eightfold until the QP is convex */
             double d = p->reg / 3.0, applied = 0.0;
@@ -601,7 +601,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             }
         }
         if (newton && s != TAVN_OK) {
-            /* the exact Hessian is not positive definite on the reduced space here:
+            /* the Hessian is not positive definite on the reduced space here:
              * Gauss-Newton again until the iterate is closer */
             newton = 0;
             switch_at *= 0.1;
@@ -653,7 +653,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         }
         /* near a Newton solution the full step is evaluated for the KKT test only (RK4
          * ends, residuals, reverse-mode gradients: EVAL_KKT) and, when the merit accepts
-         * it, tested there: a converged point then needs no exact Hessian, no Jacobians
+         * it, tested there: a converged point then needs no Hessian, no Jacobians
          * and no further QP (see the acceptance below) */
         precheck = (newton || polish) && stat * stat <= PRECHECK * TAVN_PLANNER_TOL * (1.0 + gmax);
         if (p->mu < 1.1 * lam) p->mu = 2.0 * lam;
@@ -672,15 +672,15 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             for (i = 0; i < NX; ++i) p->xt[0][i] = x0[i];
             if (ls == 0) {
                 /* the full step: evaluate the model there as the next linearisation needs
-                 * it (exact Hessians with this QP's multipliers if it will use them) */
+                 * it (Newton Hessians with this QP's multipliers if it will use them) */
                 int nx_newton = !precheck && (newton || kkt <= switch_at * (1.0 + gmax));
                 for (k = 0; k < N; ++k)
                     if (depth(p->xt[k], p->target) < DEPTH_MIN) break;
                 if (k < N) continue;
                 if (nx_newton && !newton && !polish) {
-                    /* the switch to exact Hessians: the Gauss-Newton full step is often
+                    /* the switch to Newton steps: the Gauss-Newton full step is often
                      * rejected there, so the merit is tested first with the plain model
-                     * (RK4 ends, residuals) and the exact-Hessian evaluation, which
+                     * (RK4 ends, residuals) and the Newton evaluation, which
                      * recomputes the same merit, is made only when it accepts */
                     ft = objective(p, p->xt, p->ut);
                     if (ft == HUGE_VAL) continue;
@@ -738,7 +738,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                         have = evaluate(p, p->x, p->u, EVAL_NEWTON, p->lam) ? -1 : 1;
                     }
                 } else if (precheck) {
-                    polish = 0;   /* a shortened step: exact Hessians again */
+                    polish = 0;   /* a shortened step: Newton steps again */
                     newton = 1;
                 }
                 break;
