@@ -5,9 +5,10 @@ violate the dynamics at both ends and everywhere in attitude.  This guess keeps 
 straight line and yaw but follows s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ (τ = t/t_f: at rest at both
 ends), with the velocities ṡΔp, the roll and pitch that tilt the thrust to produce the
 acceleration a = s̈Δp (body z along a + g e3, at the interpolated yaw; drag ignored), those angles as the
-commands, ψ̇_cmd = ṡΔψ and T = |a + g e3|; inputs clipped to their bounds.  Both the C
-planner (``cold_start`` in ``templates/c/tavn_planner.c``) and the IPOPT reference
-start from it, so the two solve the same problem from the same point.
+commands, ψ̇_cmd = ṡΔψ and T = |a + g e3|; inputs clipped to their bounds.  This is
+the NumPy twin of the C planner's ``cold_start`` (``templates/c/tavn_planner.c``,
+checked against it in the tests) and the "same start" IPOPT run of ``tavn-gen bench
+planner``; the IPOPT reference itself does better from the PBVS poses.
 """
 from __future__ import annotations
 
