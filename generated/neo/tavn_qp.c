@@ -908,6 +908,18 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 #define IPM_SIGMA 0.1
 #define IPM_TAU 0.995
 
+/* The slack and multiplier steps of input a of stage c for the step dd of du from the
+ * iterate du = c->d[a] (the linearised s z = σμ and the bound residuals). */
+static void ipm_direction(const tavn_qp_stage *c, int a, double dd, double sigma_mu,
+                          double *dsl, double *dsu, double *dzl, double *dzu)
+{
+    double pl = c->d[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->d[a] - c->su[a];
+    *dsl = dd + pl;
+    *dsu = ph - dd;
+    *dzl = (sigma_mu - c->sl[a] * c->zl[a] - c->zl[a] * *dsl) / c->sl[a];
+    *dzu = (sigma_mu - c->su[a] * c->zu[a] - c->zu[a] * *dsu) / c->su[a];
+}
+
 static void ipm_restore(tavn_qp *qp, tavn_qp_stage *st)
 {
     int k, i;
@@ -961,11 +973,8 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
         for (k = 0; k < N; ++k) {
             tavn_qp_stage *c = &st[k];
             for (a = 0; a < NU; ++a) {
-                double dd = c->du[a] - c->d[a];
-                double pl = c->d[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->d[a] - c->su[a];
-                double dsl = dd + pl, dsu = ph - dd;
-                double dzl = (IPM_SIGMA * mu - c->sl[a] * c->zl[a] - c->zl[a] * dsl) / c->sl[a];
-                double dzu = (IPM_SIGMA * mu - c->su[a] * c->zu[a] - c->zu[a] * dsu) / c->su[a];
+                double dd = c->du[a] - c->d[a], dsl, dsu, dzl, dzu;
+                ipm_direction(c, a, dd, IPM_SIGMA * mu, &dsl, &dsu, &dzl, &dzu);
                 if (dsl < 0.0 && -IPM_TAU * c->sl[a] / dsl < alpha) alpha = -IPM_TAU * c->sl[a] / dsl;
                 if (dsu < 0.0 && -IPM_TAU * c->su[a] / dsu < alpha) alpha = -IPM_TAU * c->su[a] / dsu;
                 if (dzl < 0.0 && -IPM_TAU * c->zl[a] / dzl < alpha) alpha = -IPM_TAU * c->zl[a] / dzl;
@@ -976,11 +985,8 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
         for (k = 0; k < N; ++k) {
             tavn_qp_stage *c = &st[k];
             for (a = 0; a < NU; ++a) {
-                double dd = c->du_old[a];
-                double pl = c->d[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->d[a] - c->su[a];
-                double dsl = dd + pl, dsu = ph - dd;
-                double dzl = (IPM_SIGMA * mu - c->sl[a] * c->zl[a] - c->zl[a] * dsl) / c->sl[a];
-                double dzu = (IPM_SIGMA * mu - c->su[a] * c->zu[a] - c->zu[a] * dsu) / c->su[a];
+                double dd = c->du_old[a], dsl, dsu, dzl, dzu, pl, ph;
+                ipm_direction(c, a, dd, IPM_SIGMA * mu, &dsl, &dsu, &dzl, &dzu);
                 c->du[a] = c->d[a] + alpha * dd;
                 c->sl[a] += alpha * dsl;
                 c->su[a] += alpha * dsu;
