@@ -29,7 +29,8 @@ def _add_config(p):
 def _cmd_config(args) -> int:
     import yaml
     cfg = load_config(args.config)
-    print(f"# source: {cfg.source}\n# config_hash: {cfg.hash()}")
+    print(f"# source: {cfg.source}\n# config_hash: {cfg.hash()}\n"
+          f"# codegen_hash: {cfg.codegen_hash()} (what generated code depends on)")
     d = cfg.to_dict()
     d["derived"] = {"H": [float(h) for h in cfg.H.diagonal()]}
     print(yaml.safe_dump(d, sort_keys=False, default_flow_style=None), end="")

@@ -131,7 +131,7 @@ def manifest(cfg: Config, files: list) -> dict:
         "name": cfg.name,
         "generator_version": __version__,
         "casadi_version": ca.__version__,
-        "config_hash": cfg.hash(),
+        "config_hash": cfg.codegen_hash(),
         "nx": NX,
         "nu": NU,
         "state_order": list(STATE_ORDER),
@@ -179,7 +179,7 @@ def render(cfg: Config) -> dict:
                    | {f"{p}_manifest.json", ".gitignore"})
     ctx = {
         "prefix": p, "PREFIX": p.upper(), "name": cfg.name, "version": __version__,
-        "config_hash": cfg.hash(), "nx": NX, "nu": NU, "t": cfg.tracker, "m": cfg.model,
+        "config_hash": cfg.codegen_hash(), "nx": NX, "nu": NU, "t": cfg.tracker, "m": cfg.model,
         "u_min": _floats(cfg.limits.u_min), "u_max": _floats(cfg.limits.u_max),
         "Q": _floats(cfg.tracker.Q), "R": _floats(cfg.tracker.R), "P": _floats(cfg.tracker.P),
         "g": repr(float(cfg.model.g)), "dt": repr(float(cfg.tracker.dt)),

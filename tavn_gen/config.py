@@ -165,9 +165,10 @@ class Config:
     camera: CameraConfig
     tracker: TrackerConfig
     planner: PlannerConfig
-    plant: PlantConfig
-    sensors: SensorConfig
     observer: ObserverConfig
+    # Host simulation only (optional; generated code does not depend on them):
+    plant: typing.Optional[PlantConfig] = None
+    sensors: typing.Optional[SensorConfig] = None
     source: str = field(default="<dict>", compare=False)
 
     @property
@@ -190,12 +191,35 @@ class Config:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        for k in HOST_ONLY:           # absent optional blocks are left out, not null
+            if d.get(k) is None:
+                d.pop(k, None)
         return d
 
     def hash(self) -> str:
         """SHA-256 of the canonical JSON of the resolved config (no file path)."""
         blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def codegen_hash(self) -> str:
+        """SHA-256 of what generated code depends on: the config without its host-only
+        blocks (:data:`HOST_ONLY`), so a plant change leaves ``generated/`` unchanged."""
+        d = {k: v for k, v in self.to_dict().items() if k not in HOST_ONLY}
+        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def require(self, block: str, what: str):
+        """The optional block ``block`` (``plant``, ``sensors``), or a one-line
+        :class:`ConfigError` saying that ``what`` needs it."""
+        value = getattr(self, block)
+        if value is None:
+            raise ConfigError(f"{block}: missing key ({what} needs a {block}: block; config "
+                              f"{self.source} has none, which only `tavn-gen build` accepts)")
+        return value
+
+
+#: Config blocks used only by the host simulation, not by generated code.
+HOST_ONLY = ("plant", "sensors")
 
 
 _NESTED = {"attitude": AttitudeGains}
@@ -298,6 +322,11 @@ def _validate(cfg: Config) -> None:
     if err > 1e-6 or abs(np.linalg.det(R) - 1.0) > 1e-6:
         raise ConfigError(f"camera.R_bc = {R.tolist()}: must be a rotation matrix "
                           f"(orthonormal, det +1 within 1e-6; |RᵀR - I| = {err:.2e})")
+    if cfg.plant is not None:
+        _validate_plant(cfg)
+
+
+def _validate_plant(cfg: Config) -> None:
     for i, d in enumerate(cfg.plant.rotor_directions):
         if d not in (-1, 1):
             raise ConfigError(f"plant.rotor_directions[{i}] = {d!r}: allowed values are -1 or 1")

@@ -221,14 +221,14 @@ class GaussMarkov:
 def _built_for(out: Path, cfg: Config) -> bool:
     import json
     man = out / f"{cfg.prefix}_manifest.json"
-    return man.is_file() and json.loads(man.read_text()).get("config_hash") == cfg.hash()
+    return man.is_file() and json.loads(man.read_text()).get("config_hash") == cfg.codegen_hash()
 
 
 def cache_dir(cfg: Config) -> Path:
     """Where a config that ``generated/<name>/`` was not built from is generated."""
     import os
     root = os.environ.get("TAVN_GEN_CACHE") or Path.home() / ".cache" / "tavn-gen"
-    return Path(root) / f"{cfg.name}-{cfg.hash()[:12]}"
+    return Path(root) / f"{cfg.name}-{cfg.codegen_hash()[:12]}"
 
 
 def library_path(cfg: Config, lib=None, build: bool = True) -> Path:
@@ -243,7 +243,7 @@ def library_path(cfg: Config, lib=None, build: bool = True) -> Path:
         out = cache_dir(cfg)
         if not _built_for(out, cfg):
             if not build:
-                raise FlightError(f"no library for config {cfg.name!r} (hash {cfg.hash()[:12]}):"
+                raise FlightError(f"no library for config {cfg.name!r} (hash {cfg.codegen_hash()[:12]}):"
                                   " run `tavn-gen build --build`")
             codegen.generate(cfg, out)
     # make is incremental: this compiles a generated folder whose library is missing or
@@ -257,10 +257,10 @@ def load_controllers(cfg: Config, lib=None):
     L = lib if isinstance(lib, Library) else Library(library_path(cfg, lib))
     if L.prefix != cfg.prefix:
         raise FlightError(f"library {L.path} has prefix {L.prefix!r}, config wants {cfg.prefix!r}")
-    if L.manifest.get("config_hash") != cfg.hash():
+    if L.manifest.get("config_hash") != cfg.codegen_hash():
         raise FlightError(f"library {L.path} was generated from another config "
                           f"(hash {L.manifest.get('config_hash', '?')[:12]}, config "
-                          f"{cfg.hash()[:12]}): rebuild it with `tavn-gen build --build`")
+                          f"{cfg.codegen_hash()[:12]}): rebuild it with `tavn-gen build --build`")
     return Tracker(L), CObserver(L.lib, observer_params(cfg), prefix=cfg.prefix)
 
 

@@ -109,7 +109,7 @@ class Plant:
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
-        pc = cfg.plant
+        pc = cfg.require("plant", "the plant simulator")
         self.dt = float(pc.dt)
         self.mass = float(pc.mass)
         self.inertia = tuple(float(j) for j in pc.inertia)
@@ -390,7 +390,7 @@ class Sensors:
         scale = float(scale)
         if not math.isfinite(scale) or scale < 0.0:
             raise ValueError(f"scale: must be finite and >= 0, got {scale!r}")
-        s = cfg.sensors
+        s = cfg.require("sensors", "the simulated sensors")
         self.std = scale * np.array([s.position_std] * 3 + [s.attitude_std] * 3
                                     + [s.velocity_std] * 3)
         self.rng = np.random.default_rng(seed)

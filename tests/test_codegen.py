@@ -46,7 +46,7 @@ def test_manifest(tmp_path, cfg):
     for key in ("prefix", "generator_version", "config_hash", "nx", "nu", "state_order",
                 "control_order", "model", "camera", "tracker"):
         assert key in m
-    assert m["config_hash"] == cfg.hash() and m["nx"] == 9 and m["nu"] == 4
+    assert m["config_hash"] == cfg.codegen_hash() and m["nx"] == 9 and m["nu"] == 4
     assert set(m["model"]) >= {"tau_roll", "k_roll", "tau_pitch", "k_pitch", "drag_kd", "g"}
     assert set(m["camera"]) >= {"width", "height", "fx", "fy", "cx", "cy", "p_cb", "R_bc"}
     assert set(m["tracker"]) >= {"N", "dt", "rk4_substeps", "Q", "R", "P", "u_min", "u_max"}
@@ -255,3 +255,16 @@ def test_planner_kkt_stage_matches_numpy(lib, cfg):
         gi_ref = np.array([_richardson(Li, x, i, h=1e-3) for i in range(9)])
         assert np.abs(gdyn - g_ref).max() <= 1e-8 * (1 + np.abs(g_ref).max())
         assert np.abs(gimg - gi_ref).max() <= 1e-7 * (1 + np.abs(gi_ref).max())
+
+
+def test_build_without_plant_is_byte_identical(tmp_path, cfg):
+    """plant: and sensors: are host-only: a config without them generates the same bytes,
+    and changing a plant value does not change generated code."""
+    d = default_dict()
+    del d["plant"], d["sensors"]
+    codegen.generate(from_dict(d), tmp_path / "noplant")
+    d = default_dict()
+    d["plant"]["mass"] = 2.0
+    codegen.generate(from_dict(d), tmp_path / "mass")
+    codegen.generate(cfg, tmp_path / "neo")
+    assert _files(tmp_path / "noplant") == _files(tmp_path / "neo") == _files(tmp_path / "mass")

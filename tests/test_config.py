@@ -109,3 +109,55 @@ def test_cli_bad_config_one_line_exit_2(tmp_path, path, value):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and path in lines[0]
+
+
+def _without(*blocks):
+    d = copy.deepcopy(default_dict())
+    for b in blocks:
+        del d[b]
+    return d
+
+
+def test_plant_and_sensors_are_optional(cfg):
+    c = from_dict(_without("plant", "sensors"))
+    assert c.plant is None and c.sensors is None
+    assert "plant" not in c.to_dict() and "sensors" not in c.to_dict()
+    assert c.codegen_hash() == cfg.codegen_hash() and c.hash() != cfg.hash()
+    with pytest.raises(ConfigError, match=r"^plant: missing key \(the plant simulator needs"):
+        from tavn_gen.plant import Plant
+        Plant(c)
+    with pytest.raises(ConfigError, match=r"^sensors: missing key"):
+        from tavn_gen.plant import Sensors
+        Sensors(c)
+
+
+def test_codegen_hash_ignores_host_only_blocks(cfg):
+    """A plant or sensor value changes the config hash but not the codegen hash; a
+    value that generated code uses changes both."""
+    for path, value in (("plant.mass", 3.5), ("plant.attitude.kp_roll", 60.0),
+                        ("sensors.position_std", 0.05)):
+        c = from_dict(_with(path, value))
+        assert c.hash() != cfg.hash() and c.codegen_hash() == cfg.codegen_hash(), path
+    for path, value in (("tracker.dt", 0.05), ("observer.q_vel", 0.2), ("model.tau_roll", 0.3)):
+        c = from_dict(_with(path, value))
+        assert c.codegen_hash() != cfg.codegen_hash(), path
+
+
+@pytest.mark.parametrize("cmd", [["fly"], ["identify"]])
+def test_cli_fly_identify_need_a_plant(tmp_path, cmd):
+    f = tmp_path / "noplant.yaml"
+    f.write_text(yaml.safe_dump(_without("plant", "sensors")))
+    r = _cli(*cmd, "--config", str(f))
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "plant: missing key" in lines[0] and cmd[0] in lines[0], lines
+
+
+def test_cli_config_show_without_plant(tmp_path):
+    f = tmp_path / "noplant.yaml"
+    f.write_text(yaml.safe_dump(_without("plant", "sensors")))
+    r = _cli("config", "show", "--config", str(f))
+    assert r.returncode == 0, r.stderr
+    d = yaml.safe_load(r.stdout)
+    d.pop("derived")
+    assert "plant" not in d and from_dict(d).codegen_hash() == from_dict(_without("plant", "sensors")).codegen_hash()

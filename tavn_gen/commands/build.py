@@ -19,7 +19,7 @@ def run(args) -> int:
     cfg = load_config(args.config)
     out = Path(args.out) if args.out else default_out(cfg)
     res = generate(cfg, out)
-    print(f"tavn-gen build: {len(res.files)} files in {out}/ (config_hash {cfg.hash()[:12]})")
+    print(f"tavn-gen build: {len(res.files)} files in {out}/ (config_hash {cfg.codegen_hash()[:12]})")
     if args.build:
         so = compile_library(out)
         print(f"tavn-gen build: built {so.parent / res.manifest['library']['static']} and {so}")

@@ -39,6 +39,8 @@ def run(args) -> int:
     from ..scenario import load_scenario
     replan = check_replan_hz(args.replan)        # ConfigError: exit 2 before any work
     cfg = load_config(args.config)
+    cfg.require("plant", "`tavn-gen fly`")
+    cfg.require("sensors", "`tavn-gen fly`")
     sc = load_scenario(args.scenario)
     res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
               replan_hz=replan)

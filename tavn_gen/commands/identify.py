@@ -26,6 +26,7 @@ def _source_text(cfg) -> str:
 
 def run(args) -> int:
     cfg = load_config(args.config)
+    cfg.require("plant", "`tavn-gen identify` without --log")
     stderr_progress(f"identify: flying the reference plant of {cfg.source}")
     result = identify(cfg, progress=stderr_progress)
     print(f"# controller model identified from the plant ({cfg.source})")
