@@ -117,13 +117,38 @@ class AttitudeGains:
     integrator_limit: float = _f(0.0, 100.0)
 
 
+#: Named multirotor frames: rotor azimuths (deg from body +x towards +y), first rotor
+#: ccw (+1) and the spin alternating around the frame.  "_x": a pair of arms straddles
+#: the body x axis; "_plus": one arm on it.
+FRAMES = {
+    "quad_x": (45.0, 135.0, -135.0, -45.0),
+    "quad_plus": (0.0, 90.0, 180.0, -90.0),
+    "hexa_x": (30.0, 90.0, 150.0, -150.0, -90.0, -30.0),
+    "hexa_plus": (0.0, 60.0, 120.0, 180.0, -120.0, -60.0),
+    "octo_x": (22.5, 67.5, 112.5, 157.5, -157.5, -112.5, -67.5, -22.5),
+    "octo_plus": (0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0),
+}
+MAX_ROTORS = 16
+
+
+@dataclass(frozen=True)
+class RotorConfig:
+    """One rotor of an explicit ``plant.rotors`` list (hub in the body x-y plane)."""
+    position: tuple = _f(-100.0, 100.0, length=2, doc="hub (x, y) in the body frame FLU (m)")
+    direction: int = _f(-1, 1, doc="+1 ccw, -1 cw seen from above")
+    k_f: typing.Optional[float] = _opt(None, lo=0.0, hi=1.0, lo_open=True,
+                                       doc="thrust constant (N/(rad/s)^2); default plant.k_f")
+    k_m: typing.Optional[float] = _opt(None, lo=0.0, hi=1.0,
+                                       doc="reaction torque per thrust (m); default plant.k_m")
+
+
 @dataclass(frozen=True)
 class PlantConfig:
+    """Reference plant.  The rotor layout is given by exactly one of ``frame`` (a name
+    in :data:`FRAMES`, with ``arm_length``), ``rotors`` (an explicit list) or
+    ``rotor_angles_deg`` + ``rotor_directions`` (with ``arm_length``)."""
     mass: float = _f(0.0, 1e4, lo_open=True)
     inertia: tuple = _f(0.0, 1e4, length=3, lo_open=True)
-    arm_length: float = _f(0.0, 100.0, lo_open=True)
-    rotor_angles_deg: tuple = _f(-360.0, 360.0, length=6)
-    rotor_directions: tuple = _f(-1, 1, length=6)
     k_f: float = _f(0.0, 1.0, lo_open=True)
     k_m: float = _f(0.0, 1.0)
     rotor_drag: float = _f(0.0, 1.0)
@@ -131,6 +156,26 @@ class PlantConfig:
     omega_max: float = _f(0.0, 1e5, lo_open=True)
     dt: float = _f(0.0, 0.01, lo_open=True)
     attitude: AttitudeGains = None  # type: ignore[assignment]
+    frame: typing.Optional[str] = _opt(None, doc="named frame: " + ", ".join(FRAMES))
+    arm_length: typing.Optional[float] = _opt(None, lo=0.0, hi=100.0, lo_open=True)
+    rotor_angles_deg: typing.Optional[tuple] = _opt(None, lo=-360.0, hi=360.0, length="var")
+    rotor_directions: typing.Optional[tuple] = _opt(None, lo=-1, hi=1, length="var")
+    rotors: typing.Optional[tuple] = _opt(None, length="rotors")
+
+    def rotor_list(self) -> tuple:
+        """The rotors as ((x, y), direction, k_f, k_m) tuples, whichever way given."""
+        if self.rotors is not None:
+            return tuple(((float(r.position[0]), float(r.position[1])), int(r.direction),
+                          self.k_f if r.k_f is None else r.k_f,
+                          self.k_m if r.k_m is None else r.k_m) for r in self.rotors)
+        if self.frame is not None:
+            angles = FRAMES[self.frame]
+            dirs = tuple(1 if i % 2 == 0 else -1 for i in range(len(angles)))
+        else:
+            angles, dirs = self.rotor_angles_deg, self.rotor_directions
+        a = np.radians(np.asarray(angles, float))
+        return tuple(((float(self.arm_length * math.cos(ai)), float(self.arm_length * math.sin(ai))),
+                      int(d), self.k_f, self.k_m) for ai, d in zip(a, dirs))
 
 
 @dataclass(frozen=True)
@@ -252,6 +297,15 @@ def _check_number(path, value, kind, md):
 
 def _check_list(path, value, md, kind=float):
     shape = md["length"]
+    if shape == "var":
+        if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_ROTORS:
+            raise ConfigError(f"{path}: expected a list of 1 to {MAX_ROTORS} numbers, got {value!r}")
+        return tuple(_check_number(f"{path}[{i}]", v, kind, md) for i, v in enumerate(value))
+    if shape == "rotors":
+        if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_ROTORS:
+            raise ConfigError(f"{path}: expected a list of 1 to {MAX_ROTORS} rotor mappings "
+                              f"(position, direction[, k_f, k_m]), got {value!r}")
+        return tuple(_build(RotorConfig, r, f"{path}[{i}]") for i, r in enumerate(value))
     if isinstance(shape, int):
         if not isinstance(value, (list, tuple)) or len(value) != shape:
             raise ConfigError(f"{path}: expected a list of {shape} numbers, got {value!r}")
@@ -286,7 +340,10 @@ def _build(cls, data, path):
         hint = hints[f.name]
         if sub is not None:
             out[f.name] = _build(sub, v, p)
-        elif hint is str:
+        elif hint is str or hint == typing.Optional[str]:
+            if v is None and f.default is None:
+                out[f.name] = None
+                continue
             if not isinstance(v, str) or not v:
                 raise ConfigError(f"{p}: expected a non-empty string, got {v!r}")
             out[f.name] = v
@@ -294,9 +351,12 @@ def _build(cls, data, path):
             if v is None and f.default is None:
                 out[f.name] = None
             else:
-                kind = int if f.name == "rotor_directions" else float
+                kind = int if f.name in ("rotor_directions", "direction") else float
                 out[f.name] = _check_list(p, v, f.metadata, kind)
         else:
+            if v is None and f.default is None:
+                out[f.name] = None
+                continue
             out[f.name] = _check_number(p, v, int if hint is int else float, f.metadata)
     return cls(**out)
 
@@ -327,10 +387,37 @@ def _validate(cfg: Config) -> None:
 
 
 def _validate_plant(cfg: Config) -> None:
-    for i, d in enumerate(cfg.plant.rotor_directions):
+    pc = cfg.plant
+    given = [k for k in ("frame", "rotors", "rotor_angles_deg") if getattr(pc, k) is not None]
+    if len(given) != 1:
+        raise ConfigError("plant: give the rotor layout by exactly one of frame (with "
+                          "arm_length), rotors, or rotor_angles_deg + rotor_directions (with "
+                          f"arm_length); got {', '.join(given) or 'none'}")
+    if pc.frame is not None and pc.frame not in FRAMES:
+        raise ConfigError(f"plant.frame = {pc.frame!r}: allowed {', '.join(FRAMES)}")
+    if pc.rotors is None and pc.arm_length is None:
+        raise ConfigError(f"plant.arm_length: missing key (needed with plant.{given[0]})")
+    if pc.rotors is not None and pc.arm_length is not None:
+        raise ConfigError("plant.arm_length: not used with plant.rotors (hub positions); remove it")
+    if (pc.rotor_angles_deg is None) != (pc.rotor_directions is None):
+        raise ConfigError("plant.rotor_angles_deg and plant.rotor_directions go together")
+    if pc.rotor_angles_deg is not None and len(pc.rotor_angles_deg) != len(pc.rotor_directions):
+        raise ConfigError(f"plant.rotor_directions: {len(pc.rotor_directions)} entries, "
+                          f"plant.rotor_angles_deg has {len(pc.rotor_angles_deg)}")
+    for i, d in enumerate(pc.rotor_directions or ()):
         if d not in (-1, 1):
             raise ConfigError(f"plant.rotor_directions[{i}] = {d!r}: allowed values are -1 or 1")
-    hover_max = 6 * cfg.plant.k_f * cfg.plant.omega_max ** 2 / cfg.plant.mass
+    for i, r in enumerate(pc.rotors or ()):
+        if r.direction not in (-1, 1):
+            raise ConfigError(f"plant.rotors[{i}].direction = {r.direction!r}: allowed -1 or 1")
+    rotors = pc.rotor_list()
+    A = np.vstack([[1.0] * len(rotors), [p[1] for p, *_ in rotors], [-p[0] for p, *_ in rotors],
+                   [-d * km for _, d, _, km in rotors]])
+    if np.linalg.matrix_rank(A) < 4:
+        raise ConfigError(f"plant: the {len(rotors)}-rotor layout cannot command thrust and "
+                          "three torques independently (allocation rank < 4): check the rotor "
+                          "positions, directions and k_m")
+    hover_max = sum(kf for *_, kf, _ in rotors) * pc.omega_max ** 2 / pc.mass
     if hover_max <= cfg.model.g:
         raise ConfigError(f"plant: max thrust {hover_max:.2f} m/s² cannot hover at g = {cfg.model.g}"
                           " (raise plant.k_f or plant.omega_max, or lower plant.mass)")

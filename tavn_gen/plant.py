@@ -1,4 +1,4 @@
-"""Reference plant: a NEO11 hexacopter simulator more detailed than the controller model.
+"""Reference plant: a multirotor simulator more detailed than the controller model.
 
 What it models (DESIGN §5, after RotorS ``neo11.xacro`` and its motor plugin, and the
 mav_control_rw PID attitude controller):
@@ -6,8 +6,9 @@ mav_control_rw PID attitude controller):
 * rigid body: mass ``m``, inertia ``J = diag(Jx, Jy, Jz)``, gravity ``(0, 0, -g)``;
   world ENU, body FLU; attitude kept as a unit quaternion (no Euler singularity),
   body rates ``ω = (p, q, r)``;
-* six rotors at ``rotor_angles_deg`` on arms of ``arm_length`` (hubs in the body x-y
-  plane), thrust ``k_f·Ω²`` along body z, reaction torque ``−dir·k_m·k_f·Ω²`` about
+* n rotors (any frame: ``plant.frame`` quad/hexa/octo X or +, an explicit
+  ``plant.rotors`` list, or ``rotor_angles_deg`` on arms of ``arm_length``; hubs in the
+  body x-y plane, per-rotor k_f and k_m allowed), thrust ``k_f·Ω²`` along body z, reaction torque ``−dir·k_m·k_f·Ω²`` about
   body z (a ccw rotor, dir +1, pushes the body cw), rotor drag ``−Ω·c_d·v⊥`` with v⊥
   the hub's air-relative velocity (vehicle velocity + ω×r_i − wind) with the axial
   part removed; every rotor force acts at its hub, so drag also yields (yaw) torque;
@@ -15,7 +16,7 @@ mav_control_rw PID attitude controller):
 * low-level attitude loop (mav_control_rw PID): angular-acceleration command
   ``α_x = kp_roll(φ_ref−φ) − kd_roll·p + ki_roll·∫e_φ`` (same for pitch),
   ``α_z = kp_yaw_rate(r_ref − r)``, torque ``J·α + ω×Jω``, total force ``m·T_cmd``,
-  hexacopter mixer (pseudo-inverse of the 4×6 allocation matrix) and
+  mixer (pseudo-inverse of the 4×n allocation matrix) and
   ``Ω_ref = sqrt(max(f_i, 0)/k_f)`` clipped to ``Ω_max``; φ, θ are the ZYX Euler
   angles of the current attitude; integrators are time integrals of the errors,
   clamped to ``±integrator_limit``.
@@ -37,7 +38,7 @@ continuous linearised loop (``tests/test_plant.py``), and the hover equilibrium 
 reproduced exactly (no drift).
 
 The inner loop is written with Python floats and :mod:`math`, unrolled over the
-three axes and the six rotors, because NumPy's per-call overhead on 3-vectors would
+three axes and the rotors (its source is generated once per rotor count), because NumPy's per-call overhead on 3-vectors would
 dominate (10 s of flight at 1 kHz takes about 0.05 s on a 2-core shared machine).
 """
 from __future__ import annotations
@@ -69,13 +70,14 @@ def _finite_vector(name, value, n):
 
 
 def allocation_matrix(cfg: Config) -> np.ndarray:
-    """4×6 map from rotor thrusts (N) to [F, τx, τy, τz] (N, N·m) in the body frame."""
-    pc = cfg.plant
-    a = np.radians(np.asarray(pc.rotor_angles_deg, float))
-    rx, ry = pc.arm_length * np.cos(a), pc.arm_length * np.sin(a)
-    d = np.asarray(pc.rotor_directions, float)
+    """4×n map from rotor thrusts (N) to [F, τx, τy, τz] (N, N·m) in the body frame."""
+    rotors = cfg.require("plant", "the allocation matrix").rotor_list()
+    rx = np.array([xy[0] for xy, *_ in rotors])
+    ry = np.array([xy[1] for xy, *_ in rotors])
+    d = np.array([float(d) for _, d, _, _ in rotors])
+    km = np.array([float(km) for *_, km in rotors])
     # r_i × (0, 0, f_i) = (ry f, −rx f, 0); reaction torque −dir·k_m·f about z.
-    return np.vstack([np.ones(6), ry, -rx, -d * pc.k_m])
+    return np.vstack([np.ones(len(rotors)), ry, -rx, -d * km])
 
 
 def _quat_from_euler(roll, pitch, yaw):
@@ -100,7 +102,7 @@ def _wrap(a):
 
 
 class Plant:
-    """Hexacopter plant with motors, rotor drag and the low-level attitude PID.
+    """Multirotor plant with motors, rotor drag and the low-level attitude PID.
 
     Inputs per :meth:`step`: the command ``u = [φ_cmd, θ_cmd, ψ̇_cmd, T_cmd]`` (rad,
     rad, rad/s, m/s²) held for ``duration`` seconds, wind (m/s, world) and an
@@ -114,17 +116,34 @@ class Plant:
         self.mass = float(pc.mass)
         self.inertia = tuple(float(j) for j in pc.inertia)
         self.g = float(cfg.model.g)
-        a = np.radians(np.asarray(pc.rotor_angles_deg, float))
-        self._rx = tuple(float(v) for v in pc.arm_length * np.cos(a))
-        self._ry = tuple(float(v) for v in pc.arm_length * np.sin(a))
-        self._dir = tuple(float(d) for d in pc.rotor_directions)
+        rotors = pc.rotor_list()
+        self.n_rotors = len(rotors)
+        self._rx = tuple(xy[0] for xy, *_ in rotors)
+        self._ry = tuple(xy[1] for xy, *_ in rotors)
+        self._dir = tuple(float(d) for _, d, _, _ in rotors)
+        self._kf = tuple(float(kf) for *_, kf, _ in rotors)
+        self._km = tuple(float(km) for *_, km in rotors)
+        self._inv_kf = tuple(1.0 / kf for kf in self._kf)
         self._rho2 = tuple(x * x + y * y for x, y in zip(self._rx, self._ry))
         self.allocation = allocation_matrix(cfg)
-        self.mixer = np.linalg.pinv(self.allocation)          # 6×4
+        self.mixer = np.linalg.pinv(self.allocation)          # n×4
         if np.linalg.matrix_rank(self.allocation) < 4:
-            raise ValueError("plant.rotor_angles_deg/rotor_directions: the allocation matrix "
-                             "has rank < 4, the mixer cannot command thrust and 3 torques")
-        self.hover_speed = math.sqrt(self.mass * self.g / (6.0 * pc.k_f))
+            raise ValueError("plant: the allocation matrix has rank < 4, the mixer cannot "
+                             "command thrust and 3 torques")
+        uniform = len(set(self._kf)) == 1 and len(set(self._km)) == 1
+        f = self.mixer[:, 0] * self.mass * self.g        # the mixer's hover thrusts (N)
+        share = self.mass * self.g / self.n_rotors
+        if uniform and np.abs(f - share).max() <= 1e-9 * share:
+            # symmetric frame: every rotor carries m·g/n (closed form, exact equilibrium)
+            self.hover_speeds = (math.sqrt(share / pc.k_f),) * self.n_rotors
+        else:
+            if np.any(f <= 0):
+                raise ValueError("plant.rotors: the mixer's hover solution needs a rotor to "
+                                 "push down; check the rotor positions")
+            self.hover_speeds = tuple(float(math.sqrt(fi / kf)) for fi, kf in zip(f, self._kf))
+        #: RMS hover rotor speed (rad/s): the speed of every rotor for a uniform frame
+        self.hover_speed = float(math.sqrt(np.mean(np.square(self.hover_speeds))))
+        self._loop = _rotor_loop(self.n_rotors, uniform)
         self._nsteps = 0
         self._t0 = 0.0
         self.reset([0.0] * 9)
@@ -142,7 +161,7 @@ class Plant:
         self._v = list(x[6:9])
         self._q = list(_quat_from_euler(x[3], x[4], x[5]))
         self._w = [0.0, 0.0, 0.0]
-        self._omega = [self.hover_speed] * 6
+        self._omega = list(self.hover_speeds)
         self._integ = [0.0, 0.0]
         self._acc = [0.0, 0.0, 0.0]
         self._t0 = t
@@ -211,45 +230,80 @@ class Plant:
 
     def _run(self, n, u, wind, force):
         """The inner loop: ``n`` plant steps with constant inputs (see module docstring)."""
-        pc = self.cfg.plant
-        gains = pc.attitude
-        dt = self.dt
-        m = self.mass
-        Jx, Jy, Jz = self.inertia
-        g = self.g
-        kf, km, cd = pc.k_f, pc.k_m, pc.rotor_drag
-        inv_kf = 1.0 / kf
-        wmax = pc.omega_max
-        em = math.exp(-dt / pc.motor_tau)
-        cmean = pc.motor_tau * (1.0 - em) / dt   # mean of exp(-s/τ) over the step
-        kpr, kdr, kir = gains.kp_roll, gains.kd_roll, gains.ki_roll
-        kpp, kdp, kip = gains.kp_pitch, gains.kd_pitch, gains.ki_pitch
-        kpy = gains.kp_yaw_rate
-        ilim = gains.integrator_limit
-        rx0, rx1, rx2, rx3, rx4, rx5 = self._rx
-        ry0, ry1, ry2, ry3, ry4, ry5 = self._ry
-        d0, d1, d2, d3, d4, d5 = self._dir
-        h0, h1, h2, h3, h4, h5 = self._rho2
-        M = self.mixer
-        (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), \
-            (m30, m31, m32, m33), (m40, m41, m42, m43), (m50, m51, m52, m53) = M.tolist()
-        roll_ref, pitch_ref, r_ref, T_cmd = u
-        F_cmd = m * T_cmd
-        wx, wy, wz = wind
-        fx_m, fy_m, fz_m = force[0] / m, force[1] / m, force[2] / m - g
-        inv_m = 1.0 / m
-        dJzy, dJxz, dJyx = Jz - Jy, Jx - Jz, Jy - Jx
-        sqrt, atan2, asin, cos, sin = math.sqrt, math.atan2, math.asin, math.cos, math.sin
+        self._loop(self, n, u, wind, force)
 
-        px, py, pz = self._p
-        vx, vy, vz = self._v
-        qw, qx, qy, qz = self._q
-        p, q, r = self._w
-        o0, o1, o2, o3, o4, o5 = self._omega
-        ix, iy = self._integ
-        ax = ay = az = 0.0
 
-        for _ in range(n):
+def _rotor_loop(nr: int, uniform: bool):
+    """The inner loop of :class:`Plant` unrolled over ``nr`` rotors (compiled once per
+    rotor count; ``uniform``: all rotors share k_f and k_m, factored out of the sums)."""
+    key = (nr, uniform)
+    if key in _LOOPS:
+        return _LOOPS[key]
+    R = range(nr)
+
+    def each(fmt, sep=" + "):
+        return sep.join(fmt.format(i=i) for i in R)
+
+    def names(fmt):
+        return ", ".join(fmt.format(i=i) for i in R) + ("," if nr == 1 else "")
+
+    mixer_rows = "\n".join(
+        f"            f = m{i}0 * F_cmd + m{i}1 * tx + m{i}2 * ty + m{i}3 * tz\n"
+        f"            c = sqrt(f * ikf{i}) if f > 0.0 else 0.0\n"
+        f"            c = wmax if c > wmax else c\n"
+        f"            a{i} = c + (o{i} - c) * cmean\n"
+        f"            o{i} = c + (o{i} - c) * em" for i in R)
+    if uniform:
+        forces = (f"            Fbz = kf * ({each('s{i}')})\n"
+                  f"            Tbx = kf * ({each('ry{i} * s{i}')})\n"
+                  f"            Tby = -kf * ({each('rx{i} * s{i}')})\n"
+                  f"            Tbz = (-km * kf * ({each('d{i} * s{i}')})\n")
+    else:
+        forces = (f"            Fbz = {each('kf{i} * s{i}')}\n"
+                  f"            Tbx = {each('kf{i} * ry{i} * s{i}')}\n"
+                  f"            Tby = -({each('kf{i} * rx{i} * s{i}')})\n"
+                  f"            Tbz = (-({each('km{i} * kf{i} * d{i} * s{i}')})\n")
+    src = f"""
+def run(self, n, u, wind, force):
+    pc = self.cfg.plant
+    gains = pc.attitude
+    dt = self.dt
+    m = self.mass
+    Jx, Jy, Jz = self.inertia
+    g = self.g
+    kf, km, cd = pc.k_f, pc.k_m, pc.rotor_drag
+    wmax = pc.omega_max
+    em = math.exp(-dt / pc.motor_tau)
+    cmean = pc.motor_tau * (1.0 - em) / dt   # mean of exp(-s/τ) over the step
+    kpr, kdr, kir = gains.kp_roll, gains.kd_roll, gains.ki_roll
+    kpp, kdp, kip = gains.kp_pitch, gains.kd_pitch, gains.ki_pitch
+    kpy = gains.kp_yaw_rate
+    ilim = gains.integrator_limit
+    {names('rx{i}')} = self._rx
+    {names('ry{i}')} = self._ry
+    {names('d{i}')} = self._dir
+    {names('h{i}')} = self._rho2
+    {names('kf{i}')} = self._kf
+    {names('km{i}')} = self._km
+    {names('ikf{i}')} = self._inv_kf
+    {names('(m{i}0, m{i}1, m{i}2, m{i}3)')} = self.mixer.tolist()
+    roll_ref, pitch_ref, r_ref, T_cmd = u
+    F_cmd = m * T_cmd
+    wx, wy, wz = wind
+    fx_m, fy_m, fz_m = force[0] / m, force[1] / m, force[2] / m - g
+    inv_m = 1.0 / m
+    dJzy, dJxz, dJyx = Jz - Jy, Jx - Jz, Jy - Jx
+    sqrt, atan2, asin, cos, sin = math.sqrt, math.atan2, math.asin, math.cos, math.sin
+
+    px, py, pz = self._p
+    vx, vy, vz = self._v
+    qw, qx, qy, qz = self._q
+    p, q, r = self._w
+    {names('o{i}')} = self._omega
+    ix, iy = self._integ
+    ax = ay = az = 0.0
+
+    for _ in range(n):
             # rotation matrix (body→world) of the unit quaternion
             xx, yy, zz = qx * qx, qy * qy, qz * qz
             xy, xz, yz = qx * qy, qx * qz, qy * qz
@@ -284,43 +338,14 @@ class Plant:
             tz = Jz * (kpy * (r_ref - r)) + p * q * dJyx
 
             # --- mixer → rotor speed references → exact motor lag
-            f = m00 * F_cmd + m01 * tx + m02 * ty + m03 * tz
-            c = sqrt(f * inv_kf) if f > 0.0 else 0.0
-            c = wmax if c > wmax else c
-            a0 = c + (o0 - c) * cmean
-            o0 = c + (o0 - c) * em
-            f = m10 * F_cmd + m11 * tx + m12 * ty + m13 * tz
-            c = sqrt(f * inv_kf) if f > 0.0 else 0.0
-            c = wmax if c > wmax else c
-            a1 = c + (o1 - c) * cmean
-            o1 = c + (o1 - c) * em
-            f = m20 * F_cmd + m21 * tx + m22 * ty + m23 * tz
-            c = sqrt(f * inv_kf) if f > 0.0 else 0.0
-            c = wmax if c > wmax else c
-            a2 = c + (o2 - c) * cmean
-            o2 = c + (o2 - c) * em
-            f = m30 * F_cmd + m31 * tx + m32 * ty + m33 * tz
-            c = sqrt(f * inv_kf) if f > 0.0 else 0.0
-            c = wmax if c > wmax else c
-            a3 = c + (o3 - c) * cmean
-            o3 = c + (o3 - c) * em
-            f = m40 * F_cmd + m41 * tx + m42 * ty + m43 * tz
-            c = sqrt(f * inv_kf) if f > 0.0 else 0.0
-            c = wmax if c > wmax else c
-            a4 = c + (o4 - c) * cmean
-            o4 = c + (o4 - c) * em
-            f = m50 * F_cmd + m51 * tx + m52 * ty + m53 * tz
-            c = sqrt(f * inv_kf) if f > 0.0 else 0.0
-            c = wmax if c > wmax else c
-            a5 = c + (o5 - c) * cmean
-            o5 = c + (o5 - c) * em
+{mixer_rows}
 
             # --- rotor forces and torques (a_i: mean rotor speed over the step)
-            s0, s1, s2, s3, s4, s5 = a0 * a0, a1 * a1, a2 * a2, a3 * a3, a4 * a4, a5 * a5
-            S1 = a0 + a1 + a2 + a3 + a4 + a5
-            Sx1 = rx0 * a0 + rx1 * a1 + rx2 * a2 + rx3 * a3 + rx4 * a4 + rx5 * a5
-            Sy1 = ry0 * a0 + ry1 * a1 + ry2 * a2 + ry3 * a3 + ry4 * a4 + ry5 * a5
-            Sh1 = h0 * a0 + h1 * a1 + h2 * a2 + h3 * a3 + h4 * a4 + h5 * a5
+            {names('s{i}')} = {each('a{i} * a{i}', ', ')}
+            S1 = {each('a{i}')}
+            Sx1 = {each('rx{i} * a{i}')}
+            Sy1 = {each('ry{i} * a{i}')}
+            Sh1 = {each('h{i} * a{i}')}
             # air-relative velocity of the centre in the body frame
             ux, uy, uz = vx - wx, vy - wy, vz - wz
             bx = R00 * ux + R10 * uy + R20 * uz
@@ -328,11 +353,7 @@ class Plant:
             # hub i: v⊥ = (bx − r·ry_i, by + r·rx_i, 0) after removing the axial part
             Fbx = -cd * (bx * S1 - r * Sy1)
             Fby = -cd * (by * S1 + r * Sx1)
-            Fbz = kf * (s0 + s1 + s2 + s3 + s4 + s5)
-            Tbx = kf * (ry0 * s0 + ry1 * s1 + ry2 * s2 + ry3 * s3 + ry4 * s4 + ry5 * s5)
-            Tby = -kf * (rx0 * s0 + rx1 * s1 + rx2 * s2 + rx3 * s3 + rx4 * s4 + rx5 * s5)
-            Tbz = (-km * kf * (d0 * s0 + d1 * s1 + d2 * s2 + d3 * s3 + d4 * s4 + d5 * s5)
-                   - cd * (by * Sx1 - bx * Sy1 + r * Sh1))
+{forces}                   - cd * (by * Sx1 - bx * Sy1 + r * Sh1))
 
             # --- rigid body, semi-implicit Euler
             ax = (R00 * Fbx + R01 * Fby + R02 * Fbz) * inv_m + fx_m
@@ -369,18 +390,27 @@ class Plant:
             py += vy * dt
             pz += vz * dt
 
-        vals = (px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r, o0, o1, o2, o3, o4, o5, ix, iy)
-        if not all(math.isfinite(v) for v in vals):
-            raise PlantDiverged(f"plant state became non-finite at t = {self.t + n * dt:.3f} s "
-                                f"(u_cmd = {list(u)}, wind = {list(wind)}, force = {list(force)})")
-        self._p = [px, py, pz]
-        self._v = [vx, vy, vz]
-        self._q = [qw, qx, qy, qz]
-        self._w = [p, q, r]
-        self._omega = [o0, o1, o2, o3, o4, o5]
-        self._integ = [ix, iy]
-        self._acc = [ax, ay, az]
-        self._nsteps += n
+    omega = [{each('o{i}', ', ')}]
+    vals = (px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r, *omega, ix, iy)
+    if not all(math.isfinite(v) for v in vals):
+        raise PlantDiverged(f"plant state became non-finite at t = {{self.t + n * dt:.3f}} s "
+                            f"(u_cmd = {{list(u)}}, wind = {{list(wind)}}, force = {{list(force)}})")
+    self._p = [px, py, pz]
+    self._v = [vx, vy, vz]
+    self._q = [qw, qx, qy, qz]
+    self._w = [p, q, r]
+    self._omega = omega
+    self._integ = [ix, iy]
+    self._acc = [ax, ay, az]
+    self._nsteps += n
+"""
+    ns = {"math": math, "PlantDiverged": PlantDiverged}
+    exec(compile(src, f"<tavn_gen.plant loop, {nr} rotors>", "exec"), ns)
+    _LOOPS[key] = ns["run"]
+    return ns["run"]
+
+
+_LOOPS: dict = {}
 
 
 class Sensors:

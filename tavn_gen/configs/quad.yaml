@@ -3,13 +3,15 @@
 name: quad
 prefix: tavn
 
-# Controller model (paper eq. 2). Typical of a 1.2 kg quadrotor on PX4; replace by `tavn-gen identify` values.
+# Controller model (paper eq. 2), identified from the quad-X plant below by
+# `tavn-gen identify --config quad --write FILE`; for your vehicle use
+# `tavn-gen identify --log FILE` (docs/bring-up.md).
 model:
-  tau_roll: 0.2
-  k_roll: 1.0
-  tau_pitch: 0.2
-  k_pitch: 1.0
-  drag_kd: 0.03
+  tau_roll: 0.1781
+  k_roll: 1.016
+  tau_pitch: 0.1781
+  k_pitch: 1.016
+  drag_kd: 0.01943
   g: 9.81
 
 # Box limits on u = [roll_cmd, pitch_cmd, yaw_rate_cmd, thrust_cmd].
@@ -60,27 +62,27 @@ planner:
   qp_max_iter: 50
   tol: 1.0e-8
 
-# Reference plant for host simulation (a six-rotor stand-in scaled to the mass).
+# Reference plant for host simulation: a quad-X (PX4 Iris class) with the rotor
+# constants of the RotorS iris model and a mav_control_rw-style attitude PID.
 plant:
   mass: 1.2
   inertia: [0.011, 0.011, 0.021]
+  frame: quad_x               # rotors at 45, 135, -135, -45 deg; first ccw, alternating
   arm_length: 0.175
-  rotor_angles_deg: [30.0, 90.0, 150.0, -150.0, -90.0, -30.0]
-  rotor_directions: [1, -1, 1, -1, 1, -1]   # +1 ccw, -1 cw (seen from above)
-  k_f: 1.269e-5
-  k_m: 0.016754
-  rotor_drag: 2.0673e-4
-  motor_tau: 0.0182
-  omega_max: 1047.2
+  k_f: 5.84e-6                # N/(rad/s)^2
+  k_m: 0.06                   # m (reaction torque per unit thrust)
+  rotor_drag: 8.06428e-5
+  motor_tau: 0.0125
+  omega_max: 1100.0
   dt: 0.001
-  attitude:
-    kp_roll: 70.0
-    kd_roll: 25.0
-    ki_roll: 2.0
-    kp_pitch: 70.0
-    kd_pitch: 22.0
-    ki_pitch: 2.0
-    kp_yaw_rate: 1.0
+  attitude:                   # PID on angular acceleration (rad/s^2 per rad), faster than the NEO's
+    kp_roll: 150.0
+    kd_roll: 26.0
+    ki_roll: 4.0
+    kp_pitch: 150.0
+    kd_pitch: 26.0
+    ki_pitch: 4.0
+    kp_yaw_rate: 2.0
     integrator_limit: 0.3
 
 # State-estimate noise (standard deviations), seeded per flight.
