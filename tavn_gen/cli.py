@@ -8,7 +8,7 @@ from .config import ConfigError, load_config
 
 _COMMANDS = {
     "config": "show the resolved, validated vehicle config",
-    "identify": "identify the controller model (tau, k, K_D) from plant step responses",
+    "identify": "identify the controller model (tau, k, K_D, thrust map) from plant step responses or a flight log (--log)",
     "build": "generate the standalone C tracker and planner (and --build to compile)",
     "plan": "compute an OVS or PBVS trajectory for a scenario",
     "fly": "fly one closed-loop simulation with the generated tracker",

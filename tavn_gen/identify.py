@@ -433,3 +433,390 @@ def with_model(cfg: Config, **values) -> Config:
     d = cfg.to_dict()
     d["model"].update(values)
     return from_dict(d, cfg.source)
+
+
+# ------------------------------------------------------------------ from flight logs
+#: Excitation thresholds: the moving range (max − min over EXCITE_SPAN s) of a command
+#: above which a sample counts as excited.
+EXCITE_ANGLE = math.radians(2.0)       # roll/pitch command, rad
+EXCITE_YAW_RATE = 0.1                  # ψ̇ command, rad/s
+EXCITE_SPAN = 0.5                      # s
+WINDOW_PRE, WINDOW_POST, WINDOW_MIN = 0.5, 3.0, 1.0   # s before/after excitation, min length
+DRAG_CHUNK = 5.0                       # s: longest drag window (output error drifts)
+
+
+@dataclass(frozen=True)
+class ThrustMapFit:
+    """``command = c0 + c1·T`` with T the mass-normalised thrust (m/s²) measured from the
+    acceleration and attitude (T = n·(a + g e3), n the body z axis): the map from metric
+    thrust to the log's thrust command (normalised throttle for PX4).  ``mode`` is
+    ``affine`` (c0 and c1 fitted) or ``hover`` (too little thrust variation: c0 = 0)."""
+    unit: str
+    c0: float
+    c1: float
+    hover: float        # command at T = g
+    rms: float          # m/s² (T predicted from the command vs measured)
+    r2: float
+    n_samples: int
+    mode: str
+    delay: float = 0.0  # s, thrust response delay behind the command (fitted, 0-0.1 s)
+
+
+@dataclass(frozen=True)
+class YawRateFit:
+    """First-order ψ̇ response ``ψ̈ = (gain·ψ̇_cmd − ψ̇)/lag`` fitted on the yaw angle; the
+    model assumes ψ̇ = ψ̇_cmd (gain 1, lag 0), whose fit quality is ``r2_model``."""
+    gain: float
+    lag: float
+    gain_se: float
+    lag_se: float
+    rms: float          # rad (yaw angle)
+    r2: float
+    rms_model: float
+    r2_model: float
+    n_samples: int
+
+
+@dataclass
+class LogIdentification:
+    """Everything ``tavn-gen identify --log`` fits from one log."""
+    source: str
+    h: float
+    roll: AttitudeFit
+    pitch: AttitudeFit
+    drag: DragFit
+    thrust: ThrustMapFit
+    yaw: YawRateFit | None
+    windows: dict          # axis -> [(t0, t1)] in log time (s)
+    traces: dict           # axis -> [(t, measured, simulated)] for the figures
+    notes: list
+
+    def model_values(self) -> dict:
+        return {"tau_roll": self.roll.tau, "k_roll": self.roll.k, "tau_pitch": self.pitch.tau,
+                "k_pitch": self.pitch.k, "drag_kd": self.drag.kd}
+
+    def table(self) -> str:
+        def win(axis):
+            w = self.windows.get(axis, [])
+            return f"{len(w)} win, {sum(b - a for a, b in w):.1f} s"
+        rows = [("parameter", "identified", "± s.e.", "R²", "fit RMS", "windows")]
+        for f in (self.roll, self.pitch):
+            rms = f"{math.degrees(f.rms):.3f} deg"
+            rows.append((f"tau_{f.axis} [s]", f"{f.tau:.4f}", f"{f.tau_se:.1e}", f"{f.r2:.5f}",
+                         rms, win(f.axis)))
+            rows.append((f"k_{f.axis}", f"{f.k:.4f}", f"{f.k_se:.1e}", f"{f.r2:.5f}", rms,
+                         win(f.axis)))
+        d = self.drag
+        rows.append(("drag_kd [1/m]", f"{d.kd:.5f}", f"{d.kd_se:.1e}", f"{d.r2:.5f}",
+                     f"{d.rms:.4f} m/s", win("drag")))
+        tm = self.thrust
+        unit = {"throttle": "", "newton": " [m/s², from N/mass]", "m/s2": " [m/s²]"}[tm.unit]
+        rows.append((f"thrust c0{unit}", f"{tm.c0:.5f}", "", f"{tm.r2:.5f}", f"{tm.rms:.3f} m/s²",
+                     f"{tm.n_samples} samples"))
+        rows.append(("thrust c1 [per m/s²]", f"{tm.c1:.6f}", "", "", "", tm.mode))
+        rows.append(("hover command (T = g)", f"{tm.hover:.4f}", "", "", "", ""))
+        rows.append(("thrust delay [s]", f"{tm.delay:.3f}", "", "", "", ""))
+        if self.yaw is not None:
+            y = self.yaw
+            rows.append(("yaw-rate gain", f"{y.gain:.4f}", f"{y.gain_se:.1e}", f"{y.r2:.5f}",
+                         f"{math.degrees(y.rms):.3f} deg", win("yaw")))
+            rows.append(("yaw-rate lag [s]", f"{y.lag:.4f}", f"{y.lag_se:.1e}", f"{y.r2:.5f}",
+                         f"{math.degrees(y.rms):.3f} deg", win("yaw")))
+        widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+        lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+        lines.insert(1, "  ".join("-" * w for w in widths))
+        out = "\n".join(lines)
+        out += (f"\nthrust map: command = c0 + c1·T (T mass-normalised, m/s²), "
+                f"{'throttle 0..1' if tm.unit == 'throttle' else 'command in m/s²'}; the "
+                "onboard runner converts T_cmd with it.")
+        if self.yaw is not None:
+            y = self.yaw
+            out += (f"\nyaw rate: the model's ψ̇ = ψ̇_cmd (gain 1, lag 0) explains R² "
+                    f"{y.r2_model:.4f} of the yaw angle (RMS {math.degrees(y.rms_model):.2f} deg);"
+                    f" the fitted first-order response R² {y.r2:.4f}.")
+        else:
+            out += "\nyaw rate: no excited ψ̇_cmd window in the log (not fitted)."
+        out += "\nwindows [s]: " + "; ".join(
+            f"{k} " + ", ".join(f"{a:.1f}-{b:.1f}" for a, b in v) for k, v in self.windows.items() if v)
+        for n in self.notes:
+            out += "\nnote: " + n
+        return out
+
+    def figures(self, out_dir) -> list:
+        """One PNG per axis (roll, pitch, yaw, drag, thrust): measured vs simulated."""
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from pathlib import Path
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        files = []
+        labels = {"roll": ("roll φ [deg]", True), "pitch": ("pitch θ [deg]", True),
+                  "yaw": ("yaw ψ − ψ(window start) [deg]", True),
+                  "drag": ("horizontal velocity [m/s]", False),
+                  "thrust": ("mass-normalised thrust T [m/s²]", False)}
+        for axis, traces in self.traces.items():
+            if not traces:
+                continue
+            ylabel, deg = labels[axis]
+            fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
+            for i, (t, meas, sim) in enumerate(traces):
+                sc = 180 / math.pi if deg else 1.0
+                meas, sim = np.atleast_2d(np.asarray(meas).T).T, np.atleast_2d(np.asarray(sim).T).T
+                for j in range(meas.shape[1]):
+                    comp = f" {('vx', 'vy')[j]}" if meas.shape[1] > 1 else ""
+                    ax.plot(t, meas[:, j] * sc, color=f"C{2 * j}", lw=1,
+                            label="measured" + comp if i == 0 else None)
+                    ax.plot(t, sim[:, j] * sc, "--", color=f"C{2 * j + 1}", lw=1,
+                            label=("model" if axis != "thrust" else "map from the command")
+                            + comp if i == 0 else None)
+            ax.set_xlabel("log time [s]")
+            ax.set_ylabel(ylabel)
+            ax.set_title(f"{axis}: measured vs simulated ({self.source})", fontsize=9)
+            ax.legend(fontsize=8)
+            ax.grid(alpha=0.3)
+            f = out / f"identify_{axis}.png"
+            fig.savefig(f, dpi=110)
+            plt.close(fig)
+            files.append(f)
+        return files
+
+
+def excited_windows(u, h: float, threshold: float, span: float = EXCITE_SPAN,
+                    pre: float = WINDOW_PRE, post: float = WINDOW_POST,
+                    min_len: float = WINDOW_MIN) -> list:
+    """Tick index ranges [(k0, k1)] where the command ``u`` (per tick) is excited: its
+    moving range over ``span`` s exceeds ``threshold``, widened by ``pre``/``post`` s
+    (to include the lead-in and the response) and merged; shorter than ``min_len`` dropped."""
+    u = np.asarray(u, float)
+    n = len(u)
+    w = max(2, int(round(span / h)))
+    if n < w:
+        return []
+    from numpy.lib.stride_tricks import sliding_window_view
+    win = sliding_window_view(u, w)
+    rng = win.max(axis=1) - win.min(axis=1)             # range of u[i .. i+w-1]
+    hot = np.zeros(n, bool)
+    idx = np.flatnonzero(rng > threshold)
+    if idx.size == 0:
+        return []
+    npre, npost = int(round(pre / h)), int(round(post / h))
+    marks = np.zeros(n + 1, int)
+    for i in idx:                                        # [i - pre, i + w + post)
+        marks[max(0, i - npre)] += 1
+        marks[min(n, i + w + npost)] -= 1
+    hot = np.cumsum(marks[:-1]) > 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], hot.astype(int), [0]])))
+    out = []
+    for k0, k1 in zip(edges[::2], edges[1::2]):
+        if (k1 - k0) * h >= min_len:
+            out.append((int(k0), int(k1)))
+    return out
+
+
+def _resample(log, h, t_from, t_to):
+    """Uniform grid: nodes t_k (states interpolated, yaw unwrapped), ticks [t_k, t_k+1)
+    (commands held)."""
+    from .logs import LogError, _hold
+    lo = max(log.t_cmd[0], log.t_state[0], -math.inf if t_from is None else t_from)
+    hi = min(log.t_cmd[-1], log.t_state[-1], math.inf if t_to is None else t_to)
+    if hi - lo < 2.0:
+        raise LogError(f"{log.source}: only {max(hi - lo, 0):.2f} s of commands and states in "
+                       f"[{lo:.2f}, {hi:.2f}] s (--from/--to and the log's extent), need >= 2 s")
+    n = int(math.floor((hi - lo) / h))
+    t = lo + h * np.arange(n + 1)
+    # a command stamped at a node (within h/1000 of rounding) applies from that node on
+    U = np.column_stack([_hold(t[:-1] + 1e-3 * h, log.t_cmd, log.cmd[:, j]) for j in range(4)])
+    att = log.att.copy()
+    att[:, 2] = np.unwrap(att[:, 2])
+    A = np.column_stack([np.interp(t, log.t_state, att[:, j]) for j in range(3)])
+    V = np.column_stack([np.interp(t, log.t_state, log.vel[:, j]) for j in range(3)])
+    Acc = None if log.acc is None else \
+        np.column_stack([np.interp(t, log.t_state, log.acc[:, j]) for j in range(3)])
+    return t, U, A, V, Acc
+
+
+def fit_thrust_map(U_thrust, A, V, Acc, g, h, unit, mass=None) -> tuple:
+    """(ThrustMapFit, T per tick from the map, trace) from the thrust command per tick and
+    the node attitude/velocity/acceleration; see :class:`ThrustMapFit`."""
+    from .logs import LogError
+    c = np.asarray(U_thrust, float)
+    if unit == "newton":
+        c = c / mass
+    n = len(c)
+    m = max(1, int(round(0.1 / h)))        # ±0.1 s: differences of v over 0.2 s
+    if n < 4 * m:
+        raise LogError("thrust map: too few samples")
+    k = np.arange(m, n - m + 1)                 # nodes with ticks k-m .. k+m-1 around them
+    cs = np.concatenate([[0.0], np.cumsum(c)])
+    cbar = (cs[k + m] - cs[k - m]) / (2 * m)   # command averaged over [t_{k-m}, t_{k+m})
+    if Acc is None:
+        a = (V[k + m] - V[k - m]) / (2 * m * h)
+    else:
+        a_cs = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (Acc[1:] + Acc[:-1]), axis=0)])
+        a = (a_cs[k + m] - a_cs[k - m]) / (2 * m)
+    nvec = _thrust_axis(A[k])
+    T = np.einsum("ij,ij->i", nvec, a + np.array([0.0, 0.0, g]))
+    ok = nvec[:, 2] > math.cos(math.radians(35.0))
+    # the thrust follows its command with a delay (motor lag, logging): the shift of up
+    # to 0.1 s whose affine fit has the least mean squared error
+    smax = int(round(0.1 / h))
+    best = None
+    for sh in range(0, min(smax, len(T) // 4) + 1):
+        cc, TT = cbar[:len(cbar) - sh], T[sh:]
+        sel = ok[sh:]
+        X = np.column_stack([np.ones(int(sel.sum())), cc[sel]])
+        coef, *_ = np.linalg.lstsq(X, TT[sel], rcond=None)
+        sse = float(np.sum((X @ coef - TT[sel]) ** 2)) / max(1, int(sel.sum()))
+        if best is None or sse < best[0] - 1e-15:
+            best = (sse, sh)
+    delay = best[1]
+    sel = ok[delay:]
+    k, T, cbar = k[delay:][sel], T[delay:][sel], cbar[:len(cbar) - delay][sel]
+    X = np.column_stack([np.ones_like(cbar), cbar])
+    (alpha, beta), *_ = np.linalg.lstsq(X, T, rcond=None)
+    res = X @ [alpha, beta] - T
+    try:
+        cov = np.linalg.inv(X.T @ X) * float(res @ res) / max(1, len(T) - 2)
+        beta_se = math.sqrt(max(cov[1, 1], 0.0))
+    except np.linalg.LinAlgError:
+        beta_se = math.inf
+    mode = "affine"
+    if not (beta > 0 and beta_se < 0.05 * beta):
+        # too little thrust variation to separate c0 from c1: hover throttle only
+        alpha, beta = 0.0, float(np.sum(T * cbar) / np.sum(cbar * cbar))
+        mode = "hover"
+    if not beta > 0:
+        raise LogError(f"thrust map: measured thrust does not rise with the command "
+                       f"(slope {beta:.3g}); is the thrust command logged?")
+    res = alpha + beta * cbar - T
+    c1, c0 = 1.0 / beta, -alpha / beta
+    fit = ThrustMapFit(unit=unit, c0=float(c0), c1=float(c1), hover=float(c0 + c1 * g),
+                       rms=float(np.sqrt(np.mean(res ** 2))), r2=_r2(res, T),
+                       n_samples=int(len(T)), mode=mode, delay=delay * h)
+    return fit, (c - c0) / c1, (k, T, alpha + beta * cbar)
+
+
+def _yaw_response(tau, k, u, r0, psi0, h):
+    """Yaw angle at nodes for ṙ = (k u − r)/τ, ψ̇ = r, u held per tick (exact)."""
+    a = math.exp(-h / tau)
+    u = np.asarray(u, float)
+    r = first_order_response(tau, k, u, r0, h)
+    dpsi = k * u * h + (r[:-1] - k * u) * tau * (1.0 - a)
+    return psi0 + np.concatenate([[0.0], np.cumsum(dpsi)])
+
+
+def fit_yaw_rate(experiments, h) -> YawRateFit:
+    """Fit (gain, lag) to [(u (n,), ψ (n+1,))] by output-error LS on the yaw angle; the
+    yaw rate at each window start is taken as steady (gain·u[0])."""
+    def sim(p, u, psi):
+        return _yaw_response(p[0], p[1], u, p[1] * u[0], psi[0], h)
+
+    def residuals(p):
+        return np.concatenate([sim(p, u, psi)[1:] - psi[1:] for u, psi in experiments])
+
+    sol = least_squares(residuals, [0.2, 1.0], bounds=([1e-3, 1e-3], [10.0, 10.0]),
+                        x_scale=[0.1, 1.0], xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    if not sol.success:
+        raise IdentificationError(f"yaw rate: fit did not converge ({sol.message})")
+    res = sol.fun
+    dpsi = np.concatenate([psi[1:] - psi[0] for _, psi in experiments])
+    model = np.concatenate([psi[0] + np.cumsum(u * h) - psi[1:] for u, psi in experiments])
+    lag_se, gain_se = _se(sol, 2)
+    return YawRateFit(gain=float(sol.x[1]), lag=float(sol.x[0]), gain_se=gain_se, lag_se=lag_se,
+                      rms=float(np.sqrt(np.mean(res ** 2))), r2=_r2(res, dpsi),
+                      rms_model=float(np.sqrt(np.mean(model ** 2))), r2_model=_r2(model, dpsi),
+                      n_samples=int(res.size))
+
+
+def _chunks(windows, max_len):
+    out = []
+    for k0, k1 in windows:
+        while k1 - k0 > 0:
+            out.append((k0, min(k1, k0 + max_len)))
+            k0 += max_len
+    return [(a, b) for a, b in out if b - a >= max_len // 5]
+
+
+def _merge(windows):
+    out = []
+    for k0, k1 in sorted(windows):
+        if out and k0 <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], k1))
+        else:
+            out.append((k0, k1))
+    return out
+
+
+def identify_log(log, g: float = 9.81, *, t_from: float | None = None,
+                 t_to: float | None = None, mass: float | None = None,
+                 h: float | None = None) -> LogIdentification:
+    """Fit τ, k (roll, pitch), K_D, the thrust map and the yaw-rate response to a
+    :class:`tavn_gen.logs.VehicleLog`, on its automatically found excited windows inside
+    [``t_from``, ``t_to``] (log time, s).  ``mass`` (kg) is needed for thrust in N."""
+    from .logs import LogError
+    src = log.source
+    if log.thrust_unit == "newton" and not (mass and mass > 0):
+        raise LogError(f"{src}: the thrust is in N: give the vehicle mass (--mass KG, or a "
+                       "config with a plant: block)")
+    if h is None:
+        dt = np.diff(log.t_cmd)
+        dt = dt[dt > 0]
+        h = float(np.clip(np.median(dt), 0.004, 0.05)) if dt.size else 0.01
+    t, U, A, V, Acc = _resample(log, h, t_from, t_to)
+    span = f"[{t[0]:.2f}, {t[-1]:.2f}] s"
+    notes = list(log.notes)
+    windows, traces = {}, {}
+    fits, kwin = {}, {}
+    for axis, col in (("roll", 0), ("pitch", 1)):
+        ws = excited_windows(U[:, col], h, EXCITE_ANGLE)
+        if not ws:
+            moved = math.degrees(np.ptp(U[:, col]))
+            raise LogError(f"{src}: no {axis} excitation in {span}: {axis}_cmd varies by "
+                           f"{moved:.2f} deg in all, less than {math.degrees(EXCITE_ANGLE):.0f} deg "
+                           f"within {EXCITE_SPAN:g} s anywhere (fly {axis} steps of 5-15 deg)")
+        kwin[axis] = ws
+        exps = [(U[k0:k1, col], A[k0:k1 + 1, col], A[k0, col]) for k0, k1 in ws]
+        fits[axis] = fit_first_order(exps, h, axis)
+        windows[axis] = [(float(t[k0]), float(t[k1])) for k0, k1 in ws]
+        f = fits[axis]
+        traces[axis] = [(t[k0:k1 + 1], A[k0:k1 + 1, col],
+                         first_order_response(f.tau, f.k, U[k0:k1, col], A[k0, col], h))
+                        for k0, k1 in ws]
+    tm, T_tick, (kn, Tm, Tp) = fit_thrust_map(U[:, 3], A, V, Acc, g, h, log.thrust_unit, mass)
+    traces["thrust"] = [(t[kn], Tm, Tp)]
+    windows["thrust"] = [(float(t[0]), float(t[-1]))]
+    # drag: the roll/pitch windows, in chunks of at most DRAG_CHUNK s
+    dws = _chunks(_merge(kwin["roll"] + kwin["pitch"]), int(round(DRAG_CHUNK / h)))
+    vmax = max((float(np.abs(V[k0:k1 + 1, :2]).max()) for k0, k1 in dws), default=0.0)
+    if not dws or vmax < 0.3:
+        raise LogError(f"{src}: no drag excitation in {span}: horizontal speed in the excited "
+                       f"windows stays below {vmax:.2f} m/s (need >= 0.3; hold the tilt longer)")
+    dexps = []
+    for k0, k1 in dws:
+        X = np.zeros((k1 - k0 + 1, 9))
+        X[:, 3:6], X[:, 6:9] = A[k0:k1 + 1], V[k0:k1 + 1]
+        dexps.append((X, T_tick[k0:k1], V[k0]))
+    drag = fit_drag(dexps, g, h)
+    windows["drag"] = [(float(t[k0]), float(t[k1])) for k0, k1 in dws]
+    traces["drag"] = [(t[k0:k1 + 1], V[k0:k1 + 1, :2],
+                       simulate_velocity(drag.kd, V[k0], _tick_attitude(X), T_tick[k0:k1], g, h)[:, :2])
+                      for (k0, k1), (X, _, _) in zip(dws, dexps)]
+    yaw = None
+    if log.has_yaw_rate_cmd:
+        u = np.nan_to_num(U[:, 2])
+        ws = excited_windows(u, h, EXCITE_YAW_RATE)
+        if ws:
+            yexps = [(u[k0:k1], A[k0:k1 + 1, 2]) for k0, k1 in ws]
+            yaw = fit_yaw_rate(yexps, h)
+            windows["yaw"] = [(float(t[k0]), float(t[k1])) for k0, k1 in ws]
+            traces["yaw"] = [(t[k0:k1 + 1], A[k0:k1 + 1, 2] - A[k0, 2],
+                              _yaw_response(yaw.lag, yaw.gain, u[k0:k1], yaw.gain * u[k0], 0.0, h))
+                             for k0, k1 in ws]
+        else:
+            notes.append(f"yaw_rate_cmd never varies by {EXCITE_YAW_RATE:g} rad/s within "
+                         f"{EXCITE_SPAN:g} s: yaw-rate response not fitted")
+    else:
+        notes.append("the log has no yaw-rate command: yaw-rate response not fitted")
+    return LogIdentification(source=src, h=h, roll=fits["roll"], pitch=fits["pitch"], drag=drag,
+                             thrust=tm, yaw=yaw, windows=windows, traces=traces, notes=notes)
