@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import reprlib
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
@@ -30,6 +31,37 @@ class ConfigError(ValueError):
 
 
 INF = math.inf
+
+# The final times t_f the planner accepts (s).  Below PLANNER_TF_MIN the stage length
+# t_f/N and its inverse leave the range where the dynamics and 1/t_f are well scaled;
+# above PLANNER_TF_MAX the C planner does not converge on the paper's problem within
+# its iteration limit (paper-sim, cold: 50 s in 17 SQP iterations, 60 s in 31-38, 65 s
+# line search, 70-150 s SQP limit, 300 s line search, >= 500 s QP singular).
+PLANNER_TF_MIN = 0.01
+PLANNER_TF_MAX = 50.0
+
+# Caps on a YAML file before it is turned into Python objects: a config or scenario is a
+# few kB; these refuse alias bombs, pathological nesting and huge files in milliseconds.
+YAML_MAX_BYTES = 1_000_000        # file size
+YAML_MAX_DEPTH = 32               # nesting of mappings and lists
+YAML_MAX_NODES = 100_000          # values after alias expansion
+MESSAGE_VALUE_CHARS = 80          # a value shown in an error message is cut to this
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 3, 12, 12, 8
+_REPR.maxstring, _REPR.maxother = 60, 60
+
+
+def show(value) -> str:
+    """A bounded repr of ``value`` for an error message (cost and length independent of
+    the value's size: a shared-alias "bomb" or a megabyte list stays one short line)."""
+    return cut(_REPR.repr(value))
+
+
+def cut(text) -> str:
+    """``text`` on one line, at most MESSAGE_VALUE_CHARS characters."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= MESSAGE_VALUE_CHARS else text[:MESSAGE_VALUE_CHARS - 3] + "..."
 
 
 def _f(lo=-INF, hi=INF, lo_open=False, hi_open=False, length=None, doc=""):
@@ -213,16 +245,16 @@ def _range_text(md) -> str:
 
 def _check_number(path, value, kind, md):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{path}: expected a number, got {value!r}")
+        raise ConfigError(f"{path}: expected a number, got {show(value)}")
     if kind is int and not (isinstance(value, int) or float(value).is_integer()):
-        raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        raise ConfigError(f"{path}: expected an integer, got {show(value)}")
     v = int(value) if kind is int else float(value)
     if not math.isfinite(v):
-        raise ConfigError(f"{path}: must be finite, got {value!r}")
+        raise ConfigError(f"{path}: must be finite, got {show(value)}")
     lo, hi = md["lo"], md["hi"]
     bad = (v < lo or v > hi or (md["lo_open"] and v == lo) or (md["hi_open"] and v == hi))
     if bad:
-        raise ConfigError(f"{path} = {value!r} is out of range; allowed {_range_text(md)}")
+        raise ConfigError(f"{path} = {show(value)} is out of range; allowed {_range_text(md)}")
     return v
 
 
@@ -230,25 +262,23 @@ def _check_list(path, value, md, kind=float):
     shape = md["length"]
     if isinstance(shape, int):
         if not isinstance(value, (list, tuple)) or len(value) != shape:
-            raise ConfigError(f"{path}: expected a list of {shape} numbers, got {value!r}")
+            raise ConfigError(f"{path}: expected a list of {shape} numbers, got {show(value)}")
         return tuple(_check_number(f"{path}[{i}]", v, kind, md) for i, v in enumerate(value))
     rows, cols = shape
     if not isinstance(value, (list, tuple)) or len(value) != rows:
-        raise ConfigError(f"{path}: expected a {rows}x{cols} matrix (list of rows), got {value!r}")
+        raise ConfigError(f"{path}: expected a {rows}x{cols} matrix (list of rows), got {show(value)}")
     return tuple(_check_list(f"{path}[{i}]", r, dict(md, length=cols)) for i, r in enumerate(value))
 
 
 def _build(cls, data, path):
     if not isinstance(data, dict):
-        shown = repr(data)
-        shown = shown if len(shown) <= 80 else shown[:77] + "..."
-        raise ConfigError(f"{path or 'top level'}: expected a mapping of keys, got {shown}")
+        raise ConfigError(f"{path or 'top level'}: expected a mapping of keys, got {show(data)}")
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.name != "source"]
     names = {f.name for f in fields}
-    unknown = sorted(set(data) - names)
+    unknown = sorted((k for k in data if k not in names), key=str)
     if unknown:
-        raise ConfigError(f"{path}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
+        raise ConfigError(f"{path}.{cut(unknown[0])}: unknown key (allowed: {', '.join(sorted(names))})")
     out = {}
     for f in fields:
         p = f"{path}.{f.name}" if path else f.name
@@ -264,7 +294,7 @@ def _build(cls, data, path):
             out[f.name] = _build(sub, v, p)
         elif hint is str:
             if not isinstance(v, str) or not v:
-                raise ConfigError(f"{p}: expected a non-empty string, got {v!r}")
+                raise ConfigError(f"{p}: expected a non-empty string, got {show(v)}")
             out[f.name] = v
         elif f.metadata.get("length") is not None:
             if v is None and f.default is None:
@@ -280,10 +310,10 @@ def _build(cls, data, path):
 def _validate(cfg: Config) -> None:
     import re
     if not re.fullmatch(r"[a-z][a-z0-9_]{0,15}", cfg.prefix):
-        raise ConfigError(f"prefix = {cfg.prefix!r}: must match [a-z][a-z0-9_]{{0,15}} "
+        raise ConfigError(f"prefix = {show(cfg.prefix)}: must match [a-z][a-z0-9_]{{0,15}} "
                           "(a C identifier prefix)")
     if not re.fullmatch(r"[A-Za-z0-9_\-]{1,64}", cfg.name):
-        raise ConfigError(f"name = {cfg.name!r}: allowed characters are letters, digits, _ and -")
+        raise ConfigError(f"name = {show(cfg.name)}: allowed characters are letters, digits, _ and -")
     for i, (lo, hi) in enumerate(zip(cfg.limits.u_min, cfg.limits.u_max)):
         if not lo < hi:
             raise ConfigError(f"limits.u_min[{i}] = {lo!r} must be < limits.u_max[{i}] = {hi!r}")
@@ -321,6 +351,98 @@ def builtin_yaml_names(package: str) -> list[str]:
                   if p.name.endswith(".yaml"))
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with the caps above checked while composing (before any
+    Python object is built) and duplicate mapping keys refused."""
+
+    def __init__(self, stream, kind: str, source: str):
+        super().__init__(stream)
+        self._kind, self._source, self._depth = kind, source, 0
+
+    def _fail(self, what: str, mark=None):
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ConfigError(f"{self._kind} {self._source}: {what}{where}")
+
+    def compose_node(self, parent, index):
+        self._depth += 1
+        try:
+            if self._depth > YAML_MAX_DEPTH:
+                self._fail(f"nested deeper than {YAML_MAX_DEPTH} levels",
+                           self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def check_composed(self, root) -> None:
+        """Refuse duplicate keys (naming the key path) and more than YAML_MAX_NODES values
+        after alias expansion (a recursive alias counts as infinitely many)."""
+        sizes: dict = {}
+
+        def size(node, path):
+            key = id(node)
+            if key in sizes:
+                if sizes[key] is None:
+                    self._fail(f"{path or 'top level'}: recursive alias", node.start_mark)
+                return sizes[key]
+            sizes[key] = None
+            n = 1
+            if isinstance(node, yaml.MappingNode):
+                seen = set()
+                for k, v in node.value:
+                    name = k.value if isinstance(k, yaml.ScalarNode) else None
+                    kp = f"{path}.{name}" if path else str(name)
+                    if name is not None:
+                        if (k.tag, name) in seen:
+                            self._fail(f"{cut(kp)}: duplicate key", k.start_mark)
+                        seen.add((k.tag, name))
+                    n += size(k, kp) + size(v, kp)
+            elif isinstance(node, yaml.SequenceNode):
+                for i, v in enumerate(node.value):
+                    n += size(v, f"{path}[{i}]")
+            if n > YAML_MAX_NODES:
+                self._fail(f"{path or 'top level'}: more than {YAML_MAX_NODES} values "
+                           "(after expanding aliases)", node.start_mark)
+            sizes[key] = n
+            return n
+
+        size(root, "")
+
+
+def parse_yaml(text: str, kind: str, source: str):
+    """The YAML ``text`` as Python data, or :class:`ConfigError` (one line naming
+    ``kind`` and ``source``) for invalid YAML, a duplicate key, or text beyond the caps."""
+    if len(text) > YAML_MAX_BYTES:
+        raise ConfigError(f"{kind} {source}: {len(text)} characters; allowed at most "
+                          f"{YAML_MAX_BYTES}")
+    loader = _StrictLoader(text, kind, source)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            return None
+        loader.check_composed(root)
+        return loader.construct_document(root)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{kind} {source}: not valid YAML ({cut(e)})") from None
+    finally:
+        loader.dispose()
+
+
+def _read_text(p: Path, kind: str) -> str:
+    """The UTF-8 text of file ``p``; an unreadable or non-UTF-8 file is a ConfigError."""
+    try:
+        size = p.stat().st_size
+        if size > YAML_MAX_BYTES:
+            raise ConfigError(f"{kind} {p}: {size} bytes; allowed at most {YAML_MAX_BYTES}")
+        raw = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{kind} {p}: cannot read ({e.strerror or type(e).__name__})") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{kind} {p}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset "
+                          f"{e.start})") from None
+
+
 def read_yaml(name_or_path, package: str, kind: str) -> tuple[dict, str]:
     """(mapping, source) of a built-in YAML (by name, from ``package``) or of a file.
 
@@ -333,15 +455,11 @@ def read_yaml(name_or_path, package: str, kind: str) -> tuple[dict, str]:
         source = f"builtin:{name_or_path}"
     else:
         if not p.is_file():
-            raise ConfigError(f"{kind}: no such file {str(p)!r} (built-in {kind}s: "
+            raise ConfigError(f"{kind}: no such file {show(str(p))} (built-in {kind}s: "
                               f"{', '.join(names)})")
-        text = p.read_text()
+        text = _read_text(p, kind)
         source = str(p)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{kind} {source}: not valid YAML ({e})".replace("\n", " ")) from None
-    return data, source
+    return parse_yaml(text, kind, source), source
 
 
 def builtin_names() -> list[str]:

@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from .camera import Camera
-from .config import NU, NX, Config
+from .config import NU, NX, Config, ConfigError
 from .model import projection_expr, rk4_expr
 from .pbvs import interpolate
 from .rotations import unwrap_near
@@ -300,16 +300,44 @@ def solve_ovs_c(planner, cfg: Config, x0, x_goal, target_world, t_f: float,
                       cost_terms=terms, fallback=pbvs, solver="c", x_goal=xg)
 
 
+class ProblemRefused(PlannerError, ConfigError):
+    """The problem itself is invalid (the CLI exits 2): no solver is tried on it."""
+
+
+START_DEPTH_MIN = 0.05   # m: as the C planner, the target this far in front of the camera
+
+
+def _check_start_view(cfg: Config, x0, target_world) -> None:
+    """ProblemRefused when the target is not START_DEPTH_MIN in front of the camera at x0
+    (the C planner's -7): a start at the target position has no view to optimise."""
+    x = np.asarray(x0, float).ravel()
+    P = np.asarray(target_world, float).ravel()
+    if x.shape != (NX,) or P.shape != (3,) or not (np.isfinite(x).all() and np.isfinite(P).all()):
+        return                                   # the solvers' own checks name the input
+    z = Camera.from_config(cfg).point_in_camera(x, P)[2]
+    if not z >= START_DEPTH_MIN:
+        raise ProblemRefused(f"x0: the target {P.round(3).tolist()} is {z:.3g} m in front of "
+                             f"the camera at the start; allowed >= {START_DEPTH_MIN:g} m "
+                             "(no OVS plan is computed)")
+
+
 def solve_ovs_any(cfg: Config, x0, x_goal, target_world, t_f: float, planner=None
                   ) -> tuple[PlanResult, str]:
     """(result, note): the generated C planner when ``planner`` is given, IPOPT on the same
-    NLP when it is not or its solve fails; ``note`` says why IPOPT was used."""
+    NLP when it is not or its solve fails; ``note`` says why IPOPT was used.
+
+    A problem the C planner refuses as invalid input (a negative status, e.g. the target
+    behind the camera at the start) is not handed to IPOPT: :class:`ProblemRefused`.
+    Only solve outcomes (positive statuses) fall back."""
     from .binding import TrackerError
     note = ""
+    _check_start_view(cfg, x0, target_world)
     if planner is not None:
         try:
             r = solve_ovs_c(planner, cfg, x0, x_goal, target_world, t_f)
         except TrackerError as e:
+            if e.status < 0:
+                raise ProblemRefused(f"C planner refused the problem: {e}") from None
             note = f"C planner: {e}; solved with IPOPT"
         else:
             if r.success:

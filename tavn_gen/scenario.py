@@ -31,8 +31,8 @@ import numpy as np
 import yaml
 
 from .camera import Camera
-from .config import (NX, Config, ConfigError, _build, _check_list, _check_number, _f, _opt,
-                     builtin_yaml_names, read_yaml)
+from .config import (NX, PLANNER_TF_MAX, PLANNER_TF_MIN, Config, ConfigError, _build, _check_list, _check_number, _f, _opt,
+                     builtin_yaml_names, cut, read_yaml, show)
 from .goal import goal_pose, goal_state
 
 _HALF_PI = math.pi / 2
@@ -202,13 +202,11 @@ def goal_velocity(camera: Camera, goal_yaw: float, d_T_C, velocity, yaw_rate: fl
 def from_dict(data: dict, source: str = "<dict>") -> Scenario:
     """Build and validate a :class:`Scenario` from a plain mapping."""
     if not isinstance(data, dict):
-        shown = repr(data)
-        shown = shown if len(shown) <= 80 else shown[:77] + "..."
-        raise ConfigError(f"scenario: expected a mapping of keys, got {shown}")
+        raise ConfigError(f"scenario: expected a mapping of keys, got {show(data)}")
     names = [f.name for f in dataclasses.fields(Scenario) if f.name != "source"]
-    unknown = sorted(set(data) - set(names))
+    unknown = sorted((k for k in data if k not in names), key=str)
     if unknown:
-        raise ConfigError(f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
+        raise ConfigError(f"{cut(unknown[0])}: unknown key (allowed: {', '.join(sorted(names))})")
     for req in ("name", "start", "target", "desired_view", "t_f_values"):
         if req not in data:
             raise ConfigError(f"{req}: missing key")
@@ -216,7 +214,7 @@ def from_dict(data: dict, source: str = "<dict>") -> Scenario:
     name = data["name"]
     if not isinstance(name, str) or not name or len(name) > 64 or not all(
             c.isalnum() or c in "_-" for c in name):
-        raise ConfigError(f"name = {name!r}: expected 1-64 letters, digits, _ or -")
+        raise ConfigError(f"name = {show(name)}: expected 1-64 letters, digits, _ or -")
     out["name"] = name
     start = _check_list("start", data["start"], dict(lo=-1e4, hi=1e4, lo_open=False,
                                                      hi_open=False, length=NX))
@@ -233,8 +231,8 @@ def from_dict(data: dict, source: str = "<dict>") -> Scenario:
     out["desired_view"] = d
     tfs = data["t_f_values"]
     if not isinstance(tfs, (list, tuple)) or not tfs:
-        raise ConfigError(f"t_f_values: expected a non-empty list of numbers, got {tfs!r}")
-    md = dict(lo=0.0, hi=1e3, lo_open=True, hi_open=False)
+        raise ConfigError(f"t_f_values: expected a non-empty list of numbers, got {show(tfs)}")
+    md = dict(lo=PLANNER_TF_MIN, hi=PLANNER_TF_MAX, lo_open=False, hi_open=False)
     out["t_f_values"] = tuple(_check_number(f"t_f_values[{i}]", v, float, md)
                               for i, v in enumerate(tfs))
     for key, cls in _NESTED.items():
@@ -252,7 +250,7 @@ def from_dict(data: dict, source: str = "<dict>") -> Scenario:
                                       dict(lo=1, hi=100000, lo_open=False, hi_open=False))
     if "detector" in data:
         if data["detector"] not in DETECTORS:
-            raise ConfigError(f"detector = {data['detector']!r}: allowed "
+            raise ConfigError(f"detector = {show(data['detector'])}: allowed "
                               f"{', '.join(repr(d) for d in DETECTORS)}")
         out["detector"] = data["detector"]
     return Scenario(**out, source=source)

@@ -25,7 +25,7 @@ def test_help_lists_every_subcommand():
     (("bench", "planner", "--random", "-1"), ["--random", "[0, 10000]"]),
     (("bench", "planner", "--solves", "0"), ["--solves", "[1, 10000]"]),
     (("bench", "planner", "--repeat", "0"), ["--repeat", "[1, 100]"]),
-    (("plan", "--tf", "-1", "--out", "/tmp/x.json"), ["--tf", "(0, 1000]"]),
+    (("plan", "--tf", "-1", "--out", "/tmp/x.json"), ["--tf", "[0.01, 50]"]),
     (("experiment", "no-such-scenario"), ["no such file", "paper-sim"]),
     (("build", "--config", "/no/such.yaml"), ["no such file"]),
 ])

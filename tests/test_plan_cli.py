@@ -131,7 +131,7 @@ def test_plan_pbvs_with_seed(tmp_path):
 
 
 @pytest.mark.parametrize("args,code,words", [
-    (["--tf", "0"], 2, ["--tf", "(0, 1000]"]),
+    (["--tf", "0"], 2, ["--tf", "[0.01, 50]"]),
     (["--tf", "-3"], 2, ["--tf", "-3.0"]),
     (["--tf", "nan"], 2, ["--tf"]),
     (["--tf", "5", "--scenario", "no-such"], 2, ["scenario", "no-such"]),

@@ -112,7 +112,7 @@ def test_load_from_file(tmp_path):
     ("start", [8, -12, 14, 2.0, 0, 0, 0, 0, 0], ["start[3]", "roll", "2.0"]),
     ("desired_view", [0.0, 0.0, -4.0], ["desired_view[2]", "-4.0", "(0, 1000]"]),
     ("t_f_values", [], ["t_f_values", "non-empty"]),
-    ("t_f_values", [5.0, 0.0], ["t_f_values[1]", "0.0", "(0, 1000]"]),
+    ("t_f_values", [5.0, 0.0], ["t_f_values[1]", "0.0", "[0.01, 50]"]),
     ("trials", 0, ["trials", "[1, 100000]"]),
     ("trials", 2.5, ["trials", "integer"]),
     ("extra_time", -1.0, ["extra_time", "-1.0", "[0, 1000]"]),

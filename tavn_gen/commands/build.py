@@ -16,6 +16,9 @@ def add_arguments(p):
 def run(args) -> int:
     from ..codegen import compile_library, default_out, generate
     from ..config import load_config
+    from .args import check_out_dir
+    if args.out:
+        check_out_dir("--out", args.out)
     cfg = load_config(args.config)
     out = Path(args.out) if args.out else default_out(cfg)
     res = generate(cfg, out)

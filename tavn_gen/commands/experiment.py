@@ -31,7 +31,15 @@ def run(args) -> int:
     from ..flight import check_replan_hz
     from ..report import experiment_figures, format_replan_table, format_tables, replan_figures
     from ..scenario import load_scenario
+    from .args import check_int, check_out_dir, check_seed, check_tf
     hz = [0.0] + [check_replan_hz(h) for h in (args.replan or [])]   # ConfigError: exit 2
+    check_int("--trials", args.trials, 1, 100_000)
+    check_int("--jobs", args.jobs, 1, 1024)
+    check_seed(args.seed)
+    if args.tf is not None:
+        args.tf = [check_tf("--tf", t) for t in args.tf]
+    if args.out is not None:
+        check_out_dir("--out", args.out)
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
     out = args.out or f"results/{sc.name}"

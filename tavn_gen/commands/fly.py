@@ -12,7 +12,7 @@ def add_arguments(p) -> None:
     p.add_argument("--method", choices=("ovs", "pbvs"), default="ovs",
                    help="OVS plan (paper eq. 4) or PBVS interpolation (default: ovs)")
     p.add_argument("--tf", type=float, default=6.6, metavar="S",
-                   help="final time t_f of the manoeuvre in s (default: 6.6)")
+                   help="final time t_f of the manoeuvre in s, in [0.01, 50] (default: 6.6)")
     p.add_argument("--scenario", default="paper-sim", metavar="NAME|FILE",
                    help="built-in scenario name or scenario YAML (default: paper-sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of detection/sensor/gust noise")
@@ -37,7 +37,16 @@ def run(args) -> int:
     from ..config import load_config
     from ..flight import check_replan_hz, fly
     from ..scenario import load_scenario
+    from .args import check_out_dir, check_out_file, check_seed, check_tf
     replan = check_replan_hz(args.replan)        # ConfigError: exit 2 before any work
+    args.tf = check_tf("--tf", args.tf)
+    check_seed(args.seed)
+    if args.json:
+        check_out_file("--json", args.json)
+    if args.log:
+        check_out_file("--log", args.log)
+    if args.plot:
+        check_out_dir("--plot", args.plot)
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
     res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,

@@ -25,6 +25,9 @@ def _source_text(cfg) -> str:
 
 
 def run(args) -> int:
+    from .args import check_out_file
+    if args.write:
+        check_out_file("--write", args.write)       # before the identification flights
     cfg = load_config(args.config)
     stderr_progress(f"identify: flying the reference plant of {cfg.source}")
     result = identify(cfg, progress=stderr_progress)

@@ -19,12 +19,12 @@ from ..pbvs import interpolate
 from ..planner import PlanResult, pixel_errors, solve_ovs_any
 from ..scenario import load_scenario
 
-TF_MAX = 1000.0
+from .args import TF_MAX, TF_MIN, check_out_file, check_seed, check_tf
 
 
 def add_arguments(p) -> None:
     p.add_argument("--tf", type=float, required=True, metavar="S",
-                   help=f"final time t_f in seconds, in (0, {TF_MAX:g}]")
+                   help=f"final time t_f in seconds, in [{TF_MIN:g}, {TF_MAX:g}]")
     p.add_argument("--scenario", default="paper-sim", metavar="NAME|FILE",
                    help="scenario YAML or built-in name (default: paper-sim)")
     p.add_argument("--method", choices=("ovs", "pbvs"), default="ovs",
@@ -141,14 +141,11 @@ def build_document(cfg, scen, method: str, t_f: float, seed=None, solver: str = 
 
 
 def run(args) -> int:
-    tf = args.tf
-    if not (math.isfinite(tf) and 0.0 < tf <= TF_MAX):
-        raise ConfigError(f"--tf = {tf!r} is out of range; allowed (0, {TF_MAX:g}] s")
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ConfigError(f"--out {str(out)!r}: directory {str(out.parent)!r} does not exist")
-    if args.plot is not None and not Path(args.plot).parent.is_dir():
-        raise ConfigError(f"--plot {args.plot!r}: directory does not exist")
+    tf = check_tf("--tf", args.tf)
+    check_seed(args.seed)
+    out = check_out_file("--out", args.out)
+    if args.plot is not None:
+        check_out_file("--plot", args.plot)
     cfg = load_config(args.config)
     scen = load_scenario(args.scenario)
     doc, ok = build_document(cfg, scen, args.method, float(tf), args.seed, args.solver)
