@@ -159,12 +159,14 @@ def default_jobs() -> int:
 
 def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = None,
                    jobs: int | None = None, seed: int = 0, lib=None, methods=METHODS,
-                   progress: bool = True, series_t_f=None, replan_values=(0.0,)) -> dict:
+                   progress: bool = True, series_t_f=None, replan_values=(0.0,),
+                   scheduler=None, retries: int = 1, worker_lib: str = "ship") -> dict:
     """Fly every (method, t_f, trial) and aggregate; see the module docstring for the dict.
 
     ``series_t_f``: the t_f values whose first trial keeps its time series for the figures
     (default: all).  ``replan_values``: re-plan rates in Hz (0 = plan once, the paper),
-    each flown with the same seeds.
+    each flown with the same seeds.  ``scheduler``: fly on a Dask cluster instead of the
+    local process pool (:mod:`tavn_gen.cluster`; ``retries``, ``worker_lib`` there).
     """
     hz_values = tuple(dict.fromkeys(check_replan_hz(h) for h in replan_values))
     if not hz_values:
@@ -187,7 +189,11 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
     bar = Progress(len(tasks), enabled=progress)
     t0 = time.perf_counter()
     flights = []
-    if jobs == 1:
+    if scheduler is not None:
+        from .cluster import run_experiment_tasks
+        flights, jobs = run_experiment_tasks(scheduler, cfg, scenario, so, tasks, bar,
+                                             retries=retries, worker_lib=worker_lib)
+    elif jobs == 1:
         _init_worker(cfg, scenario, so)
         for task in tasks:
             flights.append(_fly_one(*task))

@@ -23,6 +23,20 @@ def add_arguments(p) -> None:
                    help="where results.json and the figures go (default: results/<scenario>)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_cluster_arguments(p)
+
+
+def add_cluster_arguments(p) -> None:
+    """--scheduler, --retries, --worker-lib (shared with ``tavn-gen sweep``)."""
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="fly on a Dask distributed cluster: a scheduler address "
+                        "(tcp://host:8786) or local[:N] for N local worker processes "
+                        "(default: this machine's process pool)")
+    p.add_argument("--retries", type=int, default=1,
+                   help="with --scheduler: retries of a flight that raised (default 1)")
+    p.add_argument("--worker-lib", choices=("ship", "build"), default="ship",
+                   help="with --scheduler: ship the generated sources to the workers "
+                        "(compiled there) or let each worker generate them from the config")
 
 
 def run(args) -> int:
@@ -37,7 +51,8 @@ def run(args) -> int:
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
                          seed=args.seed, lib=args.lib, progress=not args.quiet,
-                         replan_values=hz)
+                         replan_values=hz, scheduler=args.scheduler, retries=args.retries,
+                         worker_lib=args.worker_lib)
     print(f"Experiment {sc.name}: {len(res['runs'])} runs × {res['trials']} trial(s) on "
           f"{res['jobs']} worker(s) in {res['wall_s']:.1f} s\n")
     if not sc.moving:     # the paper's tables (a moving target is not the paper's setup)
