@@ -14,6 +14,7 @@ _COMMANDS = {
     "fly": "fly one closed-loop simulation with the generated tracker",
     "experiment": "run the paper-sim experiment and print the paper's tables",
     "bench": "benchmark the generated C code against a peer solver",
+    "sweep": "fly experiment flights over a grid of scenario and config values",
 }
 
 
@@ -38,7 +39,7 @@ def _cmd_config(args) -> int:
 
 # Subcommands implemented in their own modules: tavn_gen.commands.<name> provides
 # add_arguments(parser) and run(args) -> exit code.
-_MODULES = ("identify", "build", "plan", "fly", "experiment", "bench")
+_MODULES = ("identify", "build", "plan", "fly", "experiment", "bench", "sweep")
 
 
 def _command_module(name):

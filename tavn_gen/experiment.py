@@ -114,7 +114,8 @@ def _fly_one(method: str, t_f: float, seed: int, keep_series: bool,
     if keep_series:
         out["series"] = {"t": r.t, "pixel_error": r.pixel_error(cfg), "position": r.x_true[:, :3],
                          "target_world": r.target_world, "x_goal": r.x_goal,
-                         "target_path": r.target_path}
+                         "target_path": r.target_path, "plan": r.plan,
+                         "target_detected": r.target_detected}
     return out
 
 

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-COMMANDS = ("config", "identify", "build", "plan", "fly", "experiment", "bench")
+COMMANDS = ("config", "identify", "build", "plan", "fly", "experiment", "bench", "sweep")
 
 
 def _cli(*args):

@@ -162,3 +162,22 @@ def test_bad_cluster_arguments(cfg, neo_build):
         cluster.worker_library(cfg, neo_build, "copy")
     with pytest.raises(cluster.ClusterError, match="not a generated folder"):
         cluster.LibraryBundle.from_folder(Path(__file__).parent)
+
+
+def test_sweep_on_the_cluster_equals_the_local_sweep(cfg, neo_build, hop, client):
+    """A grid over a scenario value and a config value (a second library, built on the
+    client and shipped): the same rows from the cluster as from local processes."""
+    from tavn_gen.sweep import parse_axis, run_sweep
+    q = cfg.observer.q_force
+    axes = [parse_axis("wind.mean=[[0,0,0],[0,-2,0]]", cfg, hop),
+            parse_axis(f"observer.q_force=[{q!r}, {2 * q!r}]", cfg, hop),
+            parse_axis("method=[ovs]", cfg, hop)]
+    here = run_sweep(cfg, hop, axes, seed=3, jobs=2, progress=False, lib=neo_build)
+    there = run_sweep(cfg, hop, axes, seed=3, scheduler=client, progress=False, lib=neo_build)
+    assert there["workers"] == 2 and here["failed"] == there["failed"] == 0
+    assert len({r["config_hash"] for r in here["rows"]}) == 2
+    assert len(here["rows"]) == len(there["rows"]) == 4
+    for a, b in zip(here["rows"], there["rows"]):
+        for k, v in a.items():
+            if k not in ("plan_time_s", "flight_wall_s") and not k.startswith("step_us"):
+                assert v == b[k] or (v != v and b[k] != b[k]), k
