@@ -138,3 +138,11 @@ def test_validation_errors(path, value, words):
 def test_missing_file():
     with pytest.raises(ConfigError, match="no such file.*paper-sim"):
         load_scenario("/nonexistent/scen.yaml")
+
+
+def test_builtin_windy_is_paper_sim_in_wind():
+    w, p = load_scenario("windy"), load_scenario("paper-sim")
+    assert "windy" in builtin_names()
+    assert np.linalg.norm(w.wind.mean) == pytest.approx(2.0) and w.wind.gust_std == 1.0
+    assert (w.start, w.target, w.desired_view, w.detection_noise, w.t_f_values) == \
+        (p.start, p.target, p.desired_view, p.detection_noise, p.t_f_values)
