@@ -68,3 +68,84 @@ def test_rotation_helpers(rng):
 def test_goal_state_layout():
     x = goal_state([1, 2, 3], 0.5)
     assert x.shape == (9,) and x[5] == 0.5 and np.all(x[:3] == [1, 2, 3])
+
+
+# --------------------------------------------------------------------------- wind-aware goal
+from tavn_gen.goal import equilibrium_attitude, equilibrium_control, wind_aware_goal  # noqa: E402
+from tavn_gen.model import dynamics  # noqa: E402
+from tavn_gen.rotations import R_to_euler  # noqa: E402
+
+
+def _flat_attitude(a, yaw):
+    """Independent derivation (differential flatness, ZYX): body z along the required
+    thrust a; R = Rz Ry Rx keeps body x in the vertical plane of the heading, i.e.
+    normal to y_C = (−sin ψ, cos ψ, 0); ZYX angles of that R."""
+    zb = a / np.linalg.norm(a)
+    yc = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    xb = np.cross(yc, zb)
+    xb /= np.linalg.norm(xb)
+    yb = np.cross(zb, xb)
+    return R_to_euler(np.column_stack([xb, yb, zb])), np.linalg.norm(a)
+
+
+def test_equilibrium_attitude_against_flatness_and_the_model(cfg, rng):
+    f = dynamics(cfg)
+    for _ in range(200):
+        fe = rng.uniform(-3, 3, 3)
+        yaw = rng.uniform(-np.pi, np.pi)
+        roll, pitch, T = equilibrium_attitude(cfg.model, fe, yaw)
+        (r2, p2, y2), T2 = _flat_attitude(-fe + [0, 0, cfg.model.g], yaw)
+        assert (roll, pitch, T) == pytest.approx((r2, p2, T2), abs=1e-12)
+        assert wrap_angle(y2 - yaw) == pytest.approx(0.0, abs=1e-12)
+        # eq. 2 (the CasADi model the controllers use) is at rest there
+        u = equilibrium_control(cfg, roll, pitch, T)
+        xdot = np.array(f(np.r_[rng.uniform(-9, 9, 3), roll, pitch, yaw, 0, 0, 0], u, fe)).ravel()
+        assert np.allclose(xdot, 0.0, atol=1e-12)
+        # at a velocity (a moving goal) the drag term is held too
+        v = rng.uniform(-2, 2, 3)
+        roll, pitch, T = equilibrium_attitude(cfg.model, fe, yaw, v)
+        u = equilibrium_control(cfg, roll, pitch, T)
+        xdot = np.array(f(np.r_[0, 0, 0, roll, pitch, yaw, v], u, fe)).ravel()
+        assert np.allclose(xdot[3:], 0.0, atol=1e-10) and np.allclose(xdot[:3], v)
+
+
+def test_headwind_pitches_nose_down(cfg):
+    # facing +y, the wind pushes towards -y: lean forward (positive pitch, FLU / ZYX)
+    roll, pitch, T = equilibrium_attitude(cfg.model, [0.0, -0.5, 0.0], np.pi / 2)
+    assert roll == pytest.approx(0.0, abs=1e-15)
+    assert pitch == pytest.approx(np.arctan2(0.5, cfg.model.g), abs=1e-15)
+    assert T == pytest.approx(np.hypot(0.5, cfg.model.g), abs=1e-12)
+
+
+def test_wind_aware_goal_round_trip(cfg, rng):
+    cam = Camera.from_config(cfg)
+    for _ in range(200):
+        P = rng.uniform(-20, 20, 3)
+        facing = rng.uniform(-np.pi, np.pi)
+        d = np.array([rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), rng.uniform(2, 8)])
+        fe = rng.uniform(-2.5, 2.5, 3)
+        xg, ug = wind_aware_goal(cfg, cam, P, facing, d, fe)
+        # from the tilted goal the target is at d_T^C: centred on p_i at depth |d|
+        assert np.allclose(cam.point_in_camera(xg, P), d, atol=1e-9)
+        assert np.allclose(cam.project(xg, P), cam.pixel_of_view(d), atol=1e-7)
+        assert np.all(xg[6:] == 0) and ug[2] == 0
+        assert xg[3:5] == pytest.approx(equilibrium_attitude(cfg.model, fe, xg[5])[:2])
+        # the level goal seen from the tilted attitude is off p_i
+        p_level, _ = goal_pose(cam, P, facing, d)
+        x_level_tilted = np.r_[p_level, xg[3:6], 0, 0, 0]
+        if np.hypot(*xg[3:5]) > 0.05:
+            assert np.linalg.norm(cam.project(x_level_tilted, P) - cam.pixel_of_view(d)) > 1.0
+    # no force: exactly the level goal of eq. 3
+    xg, ug = wind_aware_goal(cfg, cam, TAG, 1.57 - np.pi, [0, 0, 4], [0.0, 0.0, 0.0])
+    p, yaw = goal_pose(cam, TAG, 1.57 - np.pi, [0, 0, 4])
+    assert np.array_equal(xg, goal_state(p, yaw)) and np.array_equal(ug, [0, 0, 0, cfg.model.g])
+
+
+def test_wind_aware_goal_bad_inputs(cfg):
+    cam = Camera.from_config(cfg)
+    with pytest.raises(ValueError, match="below g"):
+        equilibrium_attitude(cfg.model, [0, 0, cfg.model.g], 0.0)
+    with pytest.raises(ValueError, match="f_ext"):
+        equilibrium_attitude(cfg.model, [0, np.nan, 0], 0.0)
+    with pytest.raises(ValueError, match=r"pitch_cmd .* out of range; allowed"):
+        wind_aware_goal(cfg, cam, TAG, 0.0, [0, 0, 4], [-8.0, 0.0, 0.0])
