@@ -9,9 +9,12 @@ A grid axis is ``KEY=VALUES`` with VALUES a YAML list, e.g. ::
     wind.mean=[[0,0,0],[2,0,0]]          # a scenario value (or scenario.wind.mean)
     wind.gust_std=[0, 1]
     tracker.Q.0=[40, 80]                 # a config value (or config.tracker.Q.0): item 0
+    scenario=[paper-sim, windy]          # whole scenarios (built-in names or YAML files)
+    config=[neo, quad]                   # whole configs
 
 A key names a scenario field first, then a config field; ``scenario.`` / ``config.`` make
-it explicit, a numeric part indexes a list.  Every value is validated by the scenario or
+it explicit, a numeric part indexes a list; ``scenario`` / ``config`` alone swap the
+base scenario / config (the other keys are then set on it).  Every value is validated by the scenario or
 config loader (:class:`~tavn_gen.config.ConfigError` names the axis).  The grid is the
 product of the axes; every point is flown ``trials`` times with seeds seed + i, each
 flight with the experiment's per-flight function, so a point flies exactly the flights
@@ -45,6 +48,7 @@ from .metrics import EXTRA_FIELDS, RESULT_FIELDS, target_pixels
 from .scenario import from_dict as scenario_from_dict
 
 FLIGHT_KEYS = ("t_f", "method", "replan_hz")
+BASE_KEYS = ("scenario", "config")
 DERIVED_FIELDS = ("plan_avg_px", "plan_max_px", "hover_avg_px", "hover_max_px",
                   "hover_final_px")
 METRIC_FIELDS = RESULT_FIELDS + EXTRA_FIELDS + ("qp_iter_max", "plan_time_s",
@@ -62,8 +66,12 @@ class Axis:
     @property
     def name(self) -> str:
         """The CSV column: the key without its ``scenario.`` / ``config.`` prefix."""
-        return self.key.split(".", 1)[1] if self.key.split(".")[0] in ("scenario", "config") \
-            else self.key
+        return _column(self.key)
+
+
+def _column(key: str) -> str:
+    head, _, rest = key.partition(".")
+    return rest if head in BASE_KEYS and rest else key
 
 
 def _fields(obj) -> set:
@@ -97,7 +105,15 @@ def parse_axis(text: str, cfg: Config, scenario) -> Axis:
                         not (math.isfinite(v) and 0 < v <= 1e3):
                     raise ConfigError(f"grid axis t_f: {v!r} is out of range; allowed (0, 1000]")
             vals = [float(v) for v in vals]
-    elif head in ("scenario", "config"):
+    elif key in BASE_KEYS:
+        from .config import load_config
+        from .scenario import load_scenario
+        full = key
+        for v in vals:
+            if not isinstance(v, str):
+                raise ConfigError(f"grid axis {key}: {v!r} is not a {key} name or file")
+            (load_scenario if key == "scenario" else load_config)(v)   # ConfigError if bad
+    elif head in BASE_KEYS:
         full = key
     elif head in _fields(scenario):
         full = f"scenario.{key}"
@@ -135,9 +151,15 @@ def _set_path(d: dict, path: list, value, what: str) -> None:
 def point_setup(cfg: Config, scenario, point: dict) -> tuple[Config, object]:
     """The (config, scenario) of a grid point: the base ones with the point's values set,
     validated again (ConfigError naming the axis)."""
+    from .config import load_config
+    from .scenario import load_scenario
+    if "config" in point:
+        cfg = load_config(point["config"])
+    if "scenario" in point:
+        scenario = load_scenario(point["scenario"])
     cd, sd = None, None
     for key, value in point.items():
-        if key in FLIGHT_KEYS:
+        if key in FLIGHT_KEYS or key in BASE_KEYS:
             continue
         kind, path = key.split(".", 1)
         if kind == "config":
@@ -211,7 +233,7 @@ def flight_row(f: SweepFlight, result: dict | None, error: str | None) -> dict:
     row = {"point": f.point}
     for k, v in f.values.items():
         if k not in FLIGHT_KEYS:
-            row[k.split(".", 1)[1]] = v if isinstance(v, (int, float, str)) else json.dumps(v)
+            row[_column(k)] = v if isinstance(v, (int, float, str)) else json.dumps(v)
     row.update(method=m, t_f=tf, seed=seed, replan_hz=hz, config_hash=f.cfg.hash()[:12],
                scenario_hash=f.scenario.hash()[:12],
                status="ok" if error is None else "failed", error=error or "")

@@ -34,6 +34,9 @@ def test_axis_keys_resolve_to_scenario_or_config(cfg, hop):
     assert parse_axis("t_f=[2, 3.5]", cfg, hop) == Axis("t_f", (2.0, 3.5))
     assert parse_axis("replan_hz=[0, 2]", cfg, hop).values == (0.0, 2.0)
     assert parse_axis("scenario.extra_time=[1]", cfg, hop).name == "extra_time"
+    ax = parse_axis("scenario=[paper-sim, windy]", cfg, hop)
+    assert ax == Axis("scenario", ("paper-sim", "windy")) and ax.name == "scenario"
+    assert parse_axis("config=[neo]", cfg, hop).values == ("neo",)
 
 
 @pytest.mark.parametrize("text,words", [
@@ -44,6 +47,8 @@ def test_axis_keys_resolve_to_scenario_or_config(cfg, hop):
     ("method=[ibvs]", ["ibvs", "ovs, pbvs"]),
     ("replan_hz=[50]", ["replan_hz", "[0, 20]"]),
     ("wind.gust_std=[1, 1]", ["repeated"]),
+    ("scenario=[paper-sim, no-such]", ["no such file", "windy"]),
+    ("config=[3]", ["config", "name or file"]),
 ])
 def test_bad_axes_are_config_errors(cfg, hop, text, words):
     with pytest.raises(ConfigError) as e:
@@ -71,6 +76,11 @@ def test_grid_points_are_what_the_loaders_build(cfg, hop):
         point_setup(cfg, hop, {"config.tracker.N": 0})
     with pytest.raises(ConfigError, match="not an index"):
         point_setup(cfg, hop, {"config.tracker.Q.9": 1.0})
+    # a whole scenario swapped in, a value set on it
+    c, s = point_setup(cfg, hop, {"scenario": "windy", "scenario.wind.gust_std": 0.0})
+    sd = default_dict("windy")
+    sd["wind"]["gust_std"] = 0.0
+    assert s.hash() == from_dict(sd).hash() and c is cfg
     with pytest.raises(ConfigError, match="given twice"):
         grid([axes[0], axes[0]])
 
