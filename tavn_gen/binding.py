@@ -428,3 +428,218 @@ class Planner:
             if k < self.N:
                 U[k] = u
         return X, U
+
+
+# ----------------------------------------------------------------- the onboard core
+ONBOARD_OVS, ONBOARD_PBVS = 0, 1
+ONBOARD_MODES = ("waiting", "hold_start", "mission", "hold_goal", "safe")
+ONBOARD_REASONS = ("none", "first_state", "plan_accepted", "arrived", "stale_state",
+                   "state_recovered", "new_mission")
+ONBOARD_NO_STATE, ONBOARD_STALE_STATE, ONBOARD_TARGET_BEHIND = 20, 21, 22
+ONBOARD_TARGET_VERTICAL, ONBOARD_NO_MISSION, ONBOARD_PLAN_REJECTED = 23, 24, 25
+ONBOARD_PLAN_FALLBACK, ONBOARD_BUSY, ONBOARD_TRACKER_FAILED = 26, 27, 28
+PLAN_NONE, PLAN_SOLVE, PLAN_GOAL = 0, 1, 2
+
+
+def onboard_structs(nx: int):
+    """ctypes mirrors of tavn_onboard_stats and tavn_onboard_plan_info
+    (must match firmware_host/tavn_onboard.h; checked against the library's sizeof)."""
+    i, d, nm, nr = ctypes.c_int, ctypes.c_double, len(ONBOARD_MODES), len(ONBOARD_REASONS)
+
+    class Stats(ctypes.Structure):
+        _fields_ = [("ticks", i), ("mode_ticks", i * nm), ("mode_entries", i * nm),
+                    ("reason_counts", i * nr)] + [(n, i) for n in (
+                        "transitions", "last_from", "last_to", "last_reason", "states",
+                        "states_rejected", "detections", "detections_rejected",
+                        "detections_behind", "plans_due", "plans_solved", "plans_accepted",
+                        "plans_rejected", "plans_fallback", "goal_updates", "warm_accepted",
+                        "cold_retries", "tracker_nonzero", "tracker_errors", "observer_errors",
+                        "startups", "startup_last_status", "last_tracker_status",
+                        "last_qp_iterations", "plan_seq_active")]
+
+    class PlanInfo(ctypes.Structure):
+        _fields_ = [("t", d), ("remaining", d), ("x0", d * nx), ("goal", d * nx),
+                    ("target_final", d * 3), ("target_velocity", d * 3), ("target_mid", d * 3),
+                    ("objective", d)] + [(n, i) for n in (
+                        "kind", "first", "solved", "accepted", "warm", "cold_retry", "fallback",
+                        "status", "iterations", "seq")]
+    return Stats, PlanInfo
+
+
+def _struct_dict(s) -> dict:
+    out = {}
+    for name, _ in s._fields_:
+        v = getattr(s, name)
+        out[name] = list(v) if isinstance(v, ctypes.Array) else v
+    return out
+
+
+class Onboard:
+    """The onboard core (firmware_host/tavn_onboard) of a built library: the whole
+    onboard flight loop; the C struct lives in a Python-owned buffer.  Entry points
+    return their C status (API errors and outcomes alike, see ``status_string``)."""
+
+    def __init__(self, lib):
+        self.L = _lib(lib)
+        L, p = self.L, self.L.prefix
+        self.nx, self.nu = L.nx, L.nu
+        self.N = int(L.manifest["tracker"]["N"])
+        self.N_plan = int(L.manifest["planner"]["N"])
+        try:
+            size = L.fn("onboard_sizeof")()
+        except AttributeError:
+            raise FileNotFoundError(f"{L.path} has no onboard core: rebuild it with "
+                                    "`tavn-gen build --build`") from None
+        self.sizeof = size
+        self._buf = (ctypes.c_double * (size // 8 + 1))()
+        self._o = ctypes.cast(self._buf, ctypes.c_void_p)
+        vp, ip, dp = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        sig = {"init": [vp], "set_mission": [vp, ip, dp, dp], "set_state": [vp, dp, _D],
+               "detection": [vp, dp, _D, _D], "detection_std": [vp, dp, _D, _D, _D],
+               "set_view": [vp, _D], "plan_step": [vp, dp],
+               "plan_begin": [vp, dp, ctypes.POINTER(ip)], "plan_solve": [vp],
+               "plan_end": [vp], "tick": [vp, dp, _D], "mode": [vp],
+               "stats_get": [vp, vp], "plan_info_get": [vp, vp],
+               "plan_node": [vp, ip, _D, _D, _D, _D], "last_reference": [vp, _D, _D, _D],
+               "target": [vp, dp, _D, _D, _D, _D], "goal": [vp, _D, _D, dp, dp, _D],
+               "references": [vp, dp, _D, _D], "sizeof_stats": [], "sizeof_plan_info": []}
+        self._f = {}
+        for name, args in sig.items():
+            f = getattr(L.lib, f"{p}_onboard_{name}")
+            f.argtypes = args
+            f.restype = ctypes.c_int
+            self._f[name] = f
+        f = getattr(L.lib, f"{p}_onboard_status_string")
+        f.restype, f.argtypes = ctypes.c_char_p, [ctypes.c_int]
+        self._status_string = f
+        f = getattr(L.lib, f"{p}_onboard_safe_command")
+        f.restype, f.argtypes = None, [_D]
+        self._safe = f
+        self.Stats, self.PlanInfo = onboard_structs(self.nx)
+        if ctypes.sizeof(self.Stats) != self._f["sizeof_stats"]() or \
+                ctypes.sizeof(self.PlanInfo) != self._f["sizeof_plan_info"]():
+            raise RuntimeError("ctypes layout of the onboard structs does not match the library")
+        self._u = np.zeros(self.nu)
+        self._x = np.zeros(self.nx)
+        self.init()
+
+    @property
+    def handle(self):
+        return self._o
+
+    def status_string(self, status: int) -> str:
+        return self._status_string(int(status)).decode()
+
+    def init(self) -> int:
+        s = self._f["init"](self._o)
+        self.L.check("onboard_init", s)
+        return s
+
+    def set_mission(self, method: int, t_f: float, replan_hz: float = 0.0) -> int:
+        return self._f["set_mission"](self._o, int(method), float(t_f), float(replan_hz))
+
+    def set_state(self, t: float, x_est) -> int:
+        x = _vec(x_est, self.nx, "x_est")
+        return self._f["set_state"](self._o, float(t), _ptr(x))
+
+    def detection(self, t: float, p_T_C, q_C_T, meas_std=None) -> int:
+        p = _vec(p_T_C, 3, "p_T_C")
+        q = _vec(q_C_T, 4, "q_C_T")
+        if meas_std is None:
+            return self._f["detection"](self._o, float(t), _ptr(p), _ptr(q))
+        s = _vec(meas_std, 4, "meas_std")
+        return self._f["detection_std"](self._o, float(t), _ptr(p), _ptr(q), _ptr(s))
+
+    def set_view(self, d_T_C) -> int:
+        d = _vec(d_T_C, 3, "d_T_C")
+        return self._f["set_view"](self._o, _ptr(d))
+
+    def plan_step(self, t: float) -> int:
+        return self._f["plan_step"](self._o, float(t))
+
+    def plan_begin(self, t: float):
+        """(status, due)."""
+        due = ctypes.c_int()
+        s = self._f["plan_begin"](self._o, float(t), ctypes.byref(due))
+        return s, bool(due.value)
+
+    def plan_solve(self) -> int:
+        return self._f["plan_solve"](self._o)
+
+    def plan_end(self) -> int:
+        return self._f["plan_end"](self._o)
+
+    def tick(self, t: float):
+        """(status, u) of one control tick; u is always finite and inside the limits."""
+        u = np.zeros(self.nu)
+        s = self._f["tick"](self._o, float(t), _ptr(u))
+        return s, u
+
+    def mode(self) -> int:
+        return self._f["mode"](self._o)
+
+    def mode_name(self) -> str:
+        m = self.mode()
+        return ONBOARD_MODES[m] if 0 <= m < len(ONBOARD_MODES) else f"status {m}"
+
+    def stats(self) -> dict:
+        s = self.Stats()
+        self.L.check("onboard_stats_get", self._f["stats_get"](self._o, ctypes.byref(s)))
+        return _struct_dict(s)
+
+    def plan_info(self) -> dict:
+        s = self.PlanInfo()
+        self.L.check("onboard_plan_info_get", self._f["plan_info_get"](self._o, ctypes.byref(s)))
+        return _struct_dict(s)
+
+    def plan(self):
+        """(t0, T, X (N+1, nx), U (N, nu)) of the newest plan (published or active)."""
+        n = self.N_plan
+        X, U = np.empty((n + 1, self.nx)), np.empty((n, self.nu))
+        x, u = np.empty(self.nx), np.empty(self.nu)
+        t0, T = ctypes.c_double(), ctypes.c_double()
+        for k in range(n + 1):
+            self.L.check("onboard_plan_node", self._f["plan_node"](
+                self._o, k, _ptr(x), _ptr(u) if k < n else _NULL,
+                ctypes.cast(ctypes.byref(t0), _D), ctypes.cast(ctypes.byref(T), _D)))
+            X[k] = x
+            if k < n:
+                U[k] = u
+        return t0.value, T.value, X, U
+
+    def last_reference(self):
+        """(x_ref (nx), u_ref (nu), f_ext (3)) of the last tick at stage 0."""
+        x, u, f = np.empty(self.nx), np.empty(self.nu), np.empty(3)
+        self.L.check("onboard_last_reference",
+                     self._f["last_reference"](self._o, _ptr(x), _ptr(u), _ptr(f)))
+        return x, u, f
+
+    def target(self, t: float):
+        """(P (3), v (3), facing, yaw rate) predicted by the target filter at t."""
+        P, v, f, r = np.empty(3), np.empty(3), np.empty(1), np.empty(1)
+        self.L.check("onboard_target", self._f["target"](self._o, float(t), _ptr(P), _ptr(v),
+                                                          _ptr(f), _ptr(r)))
+        return P, v, float(f[0]), float(r[0])
+
+    def goal(self, P, v, facing: float, yaw_rate: float) -> np.ndarray:
+        g = np.empty(self.nx)
+        Pa, va = _vec(P, 3, "P"), _vec(v, 3, "v")
+        self.L.check("onboard_goal", self._f["goal"](self._o, _ptr(Pa), _ptr(va), float(facing),
+                                                      float(yaw_rate), _ptr(g)))
+        return g
+
+    def references(self, t: float):
+        """(X (N+1, nx), U (N, nu)): what the tracker would get at time t."""
+        X, U = np.empty((self.N + 1, self.nx)), np.empty((self.N, self.nu))
+        self.L.check("onboard_references", self._f["references"](self._o, float(t), _ptr(X),
+                                                                  _ptr(U)))
+        return X, U
+
+    def safe_command(self) -> np.ndarray:
+        u = np.empty(self.nu)
+        self._safe(_ptr(u))
+        return u
+
+    def call_raw(self, name: str, *args) -> int:
+        """A raw C call (for tests of the API error paths)."""
+        return self._f[name](*args)

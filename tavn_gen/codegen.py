@@ -29,6 +29,7 @@ TEMPLATES = (
     ("tavn_tracker_params.h.j2", "tavn_tracker_params.h"),
     ("tavn_planner_params.h.j2", "tavn_planner_params.h"),
     ("tavn_observer_params.h.j2", "tavn_observer_params.h"),
+    ("tavn_onboard_params.h.j2", "tavn_onboard_params.h"),
     ("Makefile.j2", "Makefile"),
     ("README.md.j2", "README.md"),
 )
@@ -120,6 +121,16 @@ def plain_sources() -> list:
     return sorted(p.name for p in root.iterdir() if p.name.endswith((".c", ".h")))
 
 
+# The onboard core: one source in firmware_host/ (package tavn_gen.firmware_host), copied
+# into every generated folder with the prefix substituted and compiled into its library.
+ONBOARD_SOURCES = ("tavn_onboard.c", "tavn_onboard.h")
+
+
+def onboard_source(name: str) -> str:
+    """The text of one onboard core source (``ONBOARD_SOURCES``) as packaged."""
+    return resources.files("tavn_gen.firmware_host").joinpath(name).read_text()
+
+
 def _floats(v) -> str:
     return ", ".join(repr(float(x)) for x in v)
 
@@ -175,6 +186,8 @@ def render(cfg: Config) -> dict:
     for name in plain_sources():
         out = substitute_prefix(name, p)
         files[out] = substitute_prefix(root.joinpath(name).read_text(), p)
+    for name in ONBOARD_SOURCES:
+        files[substitute_prefix(name, p)] = substitute_prefix(onboard_source(name), p)
     names = sorted(set(files) | {substitute_prefix(o, p) for _, o in TEMPLATES}
                    | {f"{p}_manifest.json", ".gitignore"})
     ctx = {
@@ -195,6 +208,7 @@ def render(cfg: Config) -> dict:
         "sources": sorted(n for n in names if n.endswith(".c")),
         "headers": sorted(n for n in names if n.endswith(".h")),
         "state_order": STATE_ORDER, "control_order": CONTROL_ORDER,
+        **_onboard_context(cfg),
     }
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(resources.files("tavn_gen.templates"))),
                              undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
@@ -204,6 +218,15 @@ def render(cfg: Config) -> dict:
     files[".gitignore"] = "*.o\n*.a\n*.so\n"
     files[f"{p}_manifest.json"] = json.dumps(manifest(cfg, names), indent=2, sort_keys=True) + "\n"
     return files
+
+
+def _onboard_context(cfg: Config) -> dict:
+    ob = cfg.onboard
+    hz = 1.0 / cfg.observer.dt if ob.control_hz is None else ob.control_hz
+    st = cfg.model.g if ob.safe_thrust is None else ob.safe_thrust
+    return {"ob": ob, "ob_control_hz": repr(float(hz)), "ob_safe_thrust": repr(float(st)),
+            "ob_meas_std": _floats(ob.meas_std), "ob_rate_prior_std": _floats(ob.rate_prior_std),
+            "ob_view": _floats(ob.desired_view)}
 
 
 def generate(cfg: Config, out: str | Path) -> BuildResult:

@@ -156,6 +156,38 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class OnboardConfig:
+    """The onboard core (``firmware_host/tavn_onboard``): rates, timeouts, target filter,
+    desired view and safe hover; generated into ``<prefix>_onboard_params.h``."""
+    control_hz: typing.Optional[float] = _opt(None, lo=0.0, hi=1e4, lo_open=True,
+                                             doc="tick rate (Hz); must be 1/observer.dt "
+                                                 "(absent: 1/observer.dt)")
+    state_timeout: float = _opt(0.1, lo=0.0, hi=10.0, lo_open=True,
+                                doc="state older than this (s) at a tick: safe mode")
+    replan_hz: float = _opt(0.0, lo=0.0, hi=20.0,
+                            doc="default re-plan rate (Hz) for a runner (0 = plan once)")
+    replan_hz_max: float = _opt(20.0, lo=0.0, hi=100.0, lo_open=True,
+                                doc="largest re-plan rate set_mission accepts (Hz)")
+    replan_min_remaining: float = _opt(1.0, lo=0.0, hi=1000.0,
+                                       doc="no re-plan when less than this remains (s)")
+    init_iterations: int = _opt(10, lo=0, hi=1000,
+                                doc="RTI iterations at start-up (first tick of a mode)")
+    meas_std: tuple = _opt((0.1, 0.1, 0.05, 0.02), lo=0.0, hi=100.0, lo_open=True, length=4,
+                           doc="default detection std: x, y, z (m), facing yaw (rad)")
+    accel_std: float = _opt(0.05, lo=0.0, hi=100.0,
+                            doc="target filter: white acceleration std (m/s^2/sqrt(Hz))")
+    yaw_accel_std: float = _opt(0.01, lo=0.0, hi=100.0,
+                                doc="target filter: yaw acceleration std (rad/s^2/sqrt(Hz))")
+    rate_prior_std: tuple = _opt((1.0, 1.0, 1.0, 0.1), lo=0.0, hi=100.0, lo_open=True,
+                                 length=4, doc="prior std of the target's rates (m/s, rad/s)")
+    desired_view: tuple = _opt((0.0, 0.0, 4.0), lo=-1e3, hi=1e3, length=3,
+                               doc="d_T^C (m) of the eq. 3 goal, z > 0")
+    safe_thrust: typing.Optional[float] = _opt(None, lo=0.0, hi=1e3, lo_open=True,
+                                              doc="safe-mode thrust (m/s^2, level attitude);"
+                                                  " absent: model.g")
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole vehicle description; see ``tavn_gen/configs/neo.yaml``."""
     name: str
@@ -168,6 +200,7 @@ class Config:
     plant: PlantConfig
     sensors: SensorConfig
     observer: ObserverConfig
+    onboard: OnboardConfig = field(default_factory=OnboardConfig)
     source: str = field(default="<dict>", compare=False)
 
     @property
@@ -201,7 +234,7 @@ class Config:
 _NESTED = {"attitude": AttitudeGains}
 _TOP = {"model": ModelConfig, "limits": LimitsConfig, "camera": CameraConfig,
         "tracker": TrackerConfig, "planner": PlannerConfig, "plant": PlantConfig,
-        "sensors": SensorConfig, "observer": ObserverConfig}
+        "sensors": SensorConfig, "observer": ObserverConfig, "onboard": OnboardConfig}
 
 
 def _range_text(md) -> str:
@@ -253,6 +286,9 @@ def _build(cls, data, path):
     for f in fields:
         p = f"{path}.{f.name}" if path else f.name
         if f.name not in data:
+            if f.default_factory is not dataclasses.MISSING:
+                out[f.name] = f.default_factory()
+                continue
             if f.default is not dataclasses.MISSING and f.name not in _NESTED:
                 out[f.name] = f.default
                 continue
@@ -272,6 +308,8 @@ def _build(cls, data, path):
             else:
                 kind = int if f.name == "rotor_directions" else float
                 out[f.name] = _check_list(p, v, f.metadata, kind)
+        elif v is None and f.default is None:
+            out[f.name] = None
         else:
             out[f.name] = _check_number(p, v, int if hint is int else float, f.metadata)
     return cls(**out)
@@ -301,10 +339,28 @@ def _validate(cfg: Config) -> None:
     for i, d in enumerate(cfg.plant.rotor_directions):
         if d not in (-1, 1):
             raise ConfigError(f"plant.rotor_directions[{i}] = {d!r}: allowed values are -1 or 1")
+    _validate_onboard(cfg)
     hover_max = 6 * cfg.plant.k_f * cfg.plant.omega_max ** 2 / cfg.plant.mass
     if hover_max <= cfg.model.g:
         raise ConfigError(f"plant: max thrust {hover_max:.2f} m/s² cannot hover at g = {cfg.model.g}"
                           " (raise plant.k_f or plant.omega_max, or lower plant.mass)")
+
+
+def _validate_onboard(cfg: Config) -> None:
+    ob = cfg.onboard
+    if ob.control_hz is not None and abs(ob.control_hz * cfg.observer.dt - 1.0) > 1e-9:
+        raise ConfigError(f"onboard.control_hz = {ob.control_hz!r}: must be 1/observer.dt = "
+                          f"{1.0 / cfg.observer.dt:g} Hz (the core ticks at the observer's rate)")
+    if ob.replan_hz > ob.replan_hz_max:
+        raise ConfigError(f"onboard.replan_hz = {ob.replan_hz!r} is out of range; allowed "
+                          f"[0, {ob.replan_hz_max:g}] (onboard.replan_hz_max)")
+    if not ob.desired_view[2] > 0.0:
+        raise ConfigError(f"onboard.desired_view[2] = {ob.desired_view[2]!r} is out of range; "
+                          "allowed (0, 1000] m (in front of the camera)")
+    st = cfg.model.g if ob.safe_thrust is None else ob.safe_thrust
+    if not cfg.limits.u_min[3] <= st <= cfg.limits.u_max[3]:
+        raise ConfigError(f"onboard.safe_thrust = {st!r} is out of range; allowed "
+                          f"[{cfg.limits.u_min[3]:g}, {cfg.limits.u_max[3]:g}] (limits, thrust)")
 
 
 def from_dict(data: dict, source: str = "<dict>") -> Config:

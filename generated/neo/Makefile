@@ -8,8 +8,8 @@ CFLAGS ?= -std=c99 -O3 -fno-math-errno -Wall -Wextra -Wpedantic
 PICFLAGS ?= -fPIC
 LDLIBS ?= -lm
 
-SRCS = tavn_model.c tavn_observer.c tavn_planner.c tavn_qp.c tavn_status.c tavn_tracker.c
-HDRS = tavn_config.h tavn_model.h tavn_observer.h tavn_observer_params.h tavn_planner.h tavn_planner_params.h tavn_qp.h tavn_status.h tavn_tracker.h tavn_tracker_params.h tavn_util.h
+SRCS = tavn_model.c tavn_observer.c tavn_onboard.c tavn_planner.c tavn_qp.c tavn_status.c tavn_tracker.c
+HDRS = tavn_config.h tavn_model.h tavn_observer.h tavn_observer_params.h tavn_onboard.h tavn_onboard_params.h tavn_planner.h tavn_planner_params.h tavn_qp.h tavn_status.h tavn_tracker.h tavn_tracker_params.h tavn_util.h
 OBJS = $(SRCS:.c=.o)
 
 .PHONY: all static shared clean

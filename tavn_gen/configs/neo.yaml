@@ -104,3 +104,19 @@ observer:
   init_std_vel: 0.1
   init_std_force: 1.0
   f_max: 5.0
+
+# Onboard core (firmware_host/tavn_onboard): the flight loop around the solvers.
+onboard:
+  state_timeout: 0.1          # s: a tick with an older state estimate commands the safe hover
+  replan_hz: 0.0              # default re-plan rate for a runner (0 = plan once, as the paper)
+  replan_hz_max: 20.0         # Hz: at most one re-plan every 5 control ticks
+  replan_min_remaining: 1.0   # s: no re-plan when less than this remains before t_f
+  init_iterations: 10         # RTI iterations at start-up (first tick of hold/mission/after safe)
+  # target filter (constant velocity): default detection std (x, y, z m, facing yaw rad),
+  # white acceleration noise, yaw acceleration noise, prior std of the rates
+  meas_std: [0.1, 0.1, 0.05, 0.02]
+  accel_std: 0.05
+  yaw_accel_std: 0.01
+  rate_prior_std: [1.0, 1.0, 1.0, 0.1]
+  desired_view: [0.0, 0.0, 4.0]   # d_T^C (m) of the eq. 3 goal (a scenario may override it)
+  # safe mode: level attitude at this thrust (m/s^2; absent = model.g)
