@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from .config import Config
-from .binding import Planner
-from .flight import METHODS, check_replan_hz, fly, library_path, load_controllers
+from .flight import (METHODS, check_plan_latency, check_replan_hz, fly, library_path,
+                     load_controllers)
 from .metrics import EXTRA_FIELDS, RESULT_FIELDS, mean_over_trials
 
 # The paper's numbers (tables I and II, DESIGN §6), keyed by t_f.
@@ -96,15 +96,14 @@ def _init_worker(cfg: Config, scenario, lib: str) -> None:
     """Per process: load the library once (tracker and observer)."""
     _W["cfg"], _W["scenario"] = cfg, scenario
     _W["tracker"], _W["observer"] = load_controllers(cfg, lib)
-    _W["planner"] = Planner(_W["tracker"].L)
 
 
 def _fly_one(method: str, t_f: float, seed: int, keep_series: bool,
-             replan_hz: float = 0.0) -> dict:
+             replan_hz: float = 0.0, plan_latency=None) -> dict:
     cfg, sc = _W["cfg"], _W["scenario"]
     try:
-        r = fly(cfg, sc, method, t_f, seed=seed, tracker=_W["tracker"], observer=_W["observer"],
-                planner=_W["planner"], replan_hz=replan_hz)
+        r = fly(cfg, sc, method, t_f, seed=seed, tracker=_W["tracker"], replan_hz=replan_hz,
+                plan_latency=plan_latency)
     except Exception as e:  # noqa: BLE001 - re-raised with the flight named
         raise ExperimentError(f"{method} t_f = {t_f} seed {seed} re-plan {replan_hz:g} Hz: "
                               f"{e}") from None
@@ -159,14 +158,17 @@ def default_jobs() -> int:
 
 def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = None,
                    jobs: int | None = None, seed: int = 0, lib=None, methods=METHODS,
-                   progress: bool = True, series_t_f=None, replan_values=(0.0,)) -> dict:
+                   progress: bool = True, series_t_f=None, replan_values=(0.0,),
+                   plan_latency=None) -> dict:
     """Fly every (method, t_f, trial) and aggregate; see the module docstring for the dict.
 
     ``series_t_f``: the t_f values whose first trial keeps its time series for the figures
     (default: all).  ``replan_values``: re-plan rates in Hz (0 = plan once, the paper),
-    each flown with the same seeds.
+    each flown with the same seeds.  ``plan_latency``: the flights' planning latency
+    model (:func:`tavn_gen.flight.fly`; default one control period).
     """
     hz_values = tuple(dict.fromkeys(check_replan_hz(h) for h in replan_values))
+    check_plan_latency(plan_latency, cfg.observer.dt)
     if not hz_values:
         raise ValueError("replan_values: expected at least one rate (0 = plan once)")
     t_fs = tuple(float(t) for t in (scenario.t_f_values if t_f_values is None else t_f_values))
@@ -182,7 +184,7 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
     so = str(library_path(cfg, lib))                  # build once, before the workers start
     load_controllers(cfg, so)                         # and fail here, not in every worker
     keep = set(t_fs if series_t_f is None else (float(t) for t in series_t_f))
-    tasks = [(m, tf, seed + i, i == 0 and tf in keep, hz)
+    tasks = [(m, tf, seed + i, i == 0 and tf in keep, hz, plan_latency)
              for hz in hz_values for tf in t_fs for i in range(trials) for m in methods]
     bar = Progress(len(tasks), enabled=progress)
     t0 = time.perf_counter()
@@ -206,8 +208,10 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
                     f.cancel()
                 raise
     wall = time.perf_counter() - t0
-    return aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, so, wall,
-                     hz_values)
+    res = aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, so, wall,
+                    hz_values)
+    res["plan_latency"] = ("one control period" if plan_latency is None else plan_latency)
+    return res
 
 
 def _hz_note(hz: float) -> str:

@@ -1,57 +1,51 @@
-"""Closed-loop flight: reference plant ← compiled tracker (ctypes) ← observer ← sensors.
+"""Closed-loop flight: the reference plant and its sensors around the onboard core in C.
 
-One flight of a scenario with one method (``ovs`` or ``pbvs``) and final time t_f:
+Everything onboard runs in the C core ``firmware_host/tavn_onboard`` (compiled into the
+generated library, :class:`tavn_gen.binding.Onboard`): the disturbance observer, the
+references sampled from the active plan at t + k·dt_pred with the yaw unwrapped, the
+eq. 3 goal from a camera-frame detection, the constant-velocity target filter, the OVS
+planner (warm, one cold retry) with PBVS as the fallback, re-planning, the moving goal
+after t_f, the mode machine and the RTI start-up iterations.  The host here keeps what
+is not onboard: the plant (1 kHz inside a tick) with the scenario's wind and external
+force (Gauss-Markov gusts), the noisy state estimate, the detection simulation, logging
+and metrics.
 
-1. detection at the start: the goal of eq. 3 perturbed by the scenario's detection noise
-   (``Scenario.goal(cfg, rng)``); the target as the vehicle believes it is the tag
-   position that goal implies (eq. 3 inverted), the true tag is used only for metrics;
-2. the reference: the OVS plan (computed once, :func:`make_plan`) or the PBVS
-   interpolation with the planner's N;
-3. every control tick (``cfg.observer.dt``, 100 Hz): noisy state estimate → disturbance
-   observer (C) update → ``set_disturbance`` → references sampled from the trajectory at
-   t + k·dt_pred, k = 0..N (yaw shifted by 2π·n next to the current yaw) → one RTI
-   ``step`` → observer predict with the command → plant held at the command for one
-   tick (1 kHz inside) with the scenario's wind and external force (Gauss-Markov gusts);
-   at start-up (t = 0, hovering) the RTI is first iterated ``init_iterations`` times at
-   the initial state, as RTI controllers are initialised, so that the first commands
-   come from a converged solution rather than a single iteration from the guess;
-4. flight time t_f + ``scenario.extra_time``; metrics (:mod:`tavn_gen.metrics`) over
-   [0, t_f], final errors at the last tick.
+One flight of a scenario with one method (``ovs`` or ``pbvs``) and final time t_f, per
+control tick k (t = k·``cfg.observer.dt``, 100 Hz):
 
-Random streams (all from ``seed``): detection noise (shared by OVS and PBVS for the same
-seed, so a trial compares both methods on the same detected goal), sensor noise, gusts,
-and (online re-planning) the re-plan detections.
+1. ``set_state(t, y)``: the noisy state estimate y of the true state;
+2. detections (the host's camera): at t = 0 the goal of eq. 3 perturbed by the
+   scenario's detection noise w (``Scenario.goal(cfg, rng)``) and the tag it implies, or
+   (``detector: camera``) the rendered-tag detection seen from x0; with ``replan_hz > 0``
+   also at t_r = j / replan_hz when the true tag (``Scenario.target_at``, it may move) is
+   in front of the camera and inside the image as seen from the true state: a fresh
+   detection with the same model.  The detected tag pose is expressed in the camera
+   frame of the estimate y the core holds (p_T^C and the quaternion of R_C_T, OpenCV
+   marker frame), so the core reconstructs the same world tag, and given with its std
+   (``detection_std`` or the camera's range-dependent one);
+3. ``tick(t)``: the command; the plant is held at it for one tick;
+4. ``plan_begin(t)`` + ``plan_solve()`` when the core has a plan due (the first detection,
+   then at the re-plan rate), its ``plan_end()`` before the tick at t + L·dt.
 
-Beyond the paper: online re-planning and moving targets (``replan_hz > 0``; the default
-0 plans once at t = 0, as the paper).  At each re-plan time t_r = j / replan_hz:
+Latency model (the core: a plan becomes active at the first tick after plan_end): the
+planning thread starts after the tick of its detection and its plan is handed over
+``plan_latency`` later, rounded up to whole ticks (L ≥ 1; default one control period,
+10 ms, above the median C solve of these flights, 1-6 ms; ``"measured"``: the
+measured wall time of ``plan_solve`` rounded up, not deterministic; 0: the idealisation
+of the Python loop before the core, planned in no time before the tick of its
+detection).  With a latency the first plan is flown from t = dt on (tick 0 holds the
+start); solves longer than the modelled latency are counted (``replan_over_latency``).
 
-* detection: if the true tag (``Scenario.target_at(t_r)``, it may move) is in front of
-  the camera and inside the image as seen from the true state, a fresh detection with
-  the scenario's detection noise (the same model as at t = 0: the goal of eq. 3 for the
-  tag at t_r perturbed by w, the tag it implies); otherwise no detection and the plan
-  is kept;
-* prediction: :class:`TargetPredictor`, a constant-velocity Kalman filter of the tag
-  centre and facing yaw fed with every detection (t = 0 included);
-* while t_f − t_r ≥ ``REPLAN_MIN_REMAINING`` (1 s): the goal of eq. 3 for the target
-  predicted at the arrival time t_f, moving with its predicted velocity (the terminal
-  state x_N of the planner carries that velocity); the OVS plan re-solved by the C
-  planner from the current *estimated* state over the remaining t_f − t_r, warm started
-  with the previous plan resampled on the new nodes (``set_guess``; a cold retry if the
-  warm solve fails).  The C planner's target is static over its horizon: its image term
-  uses the target predicted at mid-remaining time t_r + (t_f − t_r)/2.  PBVS re-plans
-  are the interpolation from the estimated state to the new goal.  A failed re-plan
-  keeps the previous plan and is counted; the planner's solve time (~2 ms) is below a
-  control tick, so an accepted plan is used from the tick of its detection;
-* after the last plan's end (t_f) the references follow the moving goal: the eq. 3
-  hover pose relative to the predicted target, moving with its predicted velocity and
-  yaw rate, refreshed at every later detection.
-
+Flight time t_f + ``scenario.extra_time``; metrics (:mod:`tavn_gen.metrics`) over
+[0, t_f], final errors at the last tick.  Random streams (all from ``seed``): detection
+noise (shared by OVS and PBVS for the same seed, so a trial compares both methods on the
+same detected goal), sensor noise, gusts, and (re-planning) the re-plan detections.
 Plan-once flights of a moving target fly to the goal of the t = 0 detection and hover
-there (the vehicle does not know that the tag moves); the metrics use the true target
-at every tick either way.
+there; the metrics use the true target at every tick either way.
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 from dataclasses import dataclass, field
@@ -62,16 +56,14 @@ import numpy as np
 from .camera import Camera
 from .config import Config, ConfigError
 from .flightlog import FlightLog
-from .goal import goal_pose, goal_state
 from .metrics import compute_metrics, target_pixels
 from .observer import CObserver, observer_params
 from .rotations import wrap_angle
-from .detection import (MovingGoal, TargetPredictor, camera_detect, detect, detected_target,
+from .detection import (camera_detect, camera_frame_detection, detect, detected_target,
                         detection_std)
 from .trajectory import Trajectory
 
 METHODS = ("ovs", "pbvs")
-REPLAN_MIN_REMAINING = 1.0     # s: no re-plan when less than this remains before t_f
 REPLAN_HZ_MAX = 20.0           # Hz: at most one re-plan every 5 control ticks
 
 
@@ -88,42 +80,6 @@ def check_replan_hz(replan_hz) -> float:
         raise ConfigError(f"replan_hz = {replan_hz!r} is out of range; allowed [0, "
                           f"{REPLAN_HZ_MAX:g}] Hz (0 = plan once at the start, as the paper)")
     return v
-
-
-class FlightReference:
-    """The tracker's reference in flight time: a plan started at ``t0`` (its time 0) and,
-    after its end, ``after`` (a :class:`MovingGoal`) when given, else the plan's hold."""
-
-    def __init__(self, plan: Trajectory, t0: float = 0.0, after: MovingGoal | None = None):
-        self.plan, self.t0 = plan, float(t0)
-        self.set_after(after)
-
-    @property
-    def t_end(self) -> float:
-        return self.t0 + self.plan.t_f
-
-    def set_after(self, after: MovingGoal | None) -> None:
-        self.after = after
-        self.yaw_shift = 0.0
-        if after is not None:      # the goal's yaw next to the plan's last yaw
-            d = self.plan.x[-1, 5] - after.state(self.t_end)[5]
-            self.yaw_shift = 2.0 * math.pi * round(d / (2.0 * math.pi))
-
-    def sample(self, tq):
-        tq = np.asarray(tq, float)
-        if self.t0 == 0.0 and self.after is None:
-            return self.plan.sample(tq)          # plan once: exactly the paper's reference
-        x, u = self.plan.sample(tq - self.t0)
-        if self.after is not None:
-            m = np.atleast_1d(tq > self.t_end)
-            if m.any():
-                xa, ua = self.after.sample(np.atleast_1d(tq)[m])
-                xa[:, 5] += self.yaw_shift
-                x, u = np.atleast_2d(x), np.atleast_2d(u)
-                x[m], u[m] = xa, ua
-                if tq.ndim == 0:
-                    x, u = x[0], u[0]
-        return x, u
 
 
 @dataclass
@@ -176,28 +132,6 @@ class FlightResult:
                 "wall_s": self.wall_s, "replan_hz": self.replan_hz, "replans": self.replans,
                 "target_final": (self.target_world if self.target_path is None
                                  else self.target_path[-1]).tolist()}
-
-
-def make_plan(cfg: Config, method: str, x0, x_goal, target_world, t_f: float, planner=None):
-    """(Trajectory, info) for a method; the one place that chooses the OVS planner.
-
-    OVS is planned once, by the generated C planner when ``planner`` is given (the
-    flight's default), else by IPOPT on the same NLP; a C failure falls back to IPOPT.
-    """
-    from .pbvs import interpolate
-    if method == "pbvs":
-        traj = interpolate(x0, x_goal, t_f, cfg.planner.N, g=cfg.model.g)
-        return traj, {"solver": "interpolation", "success": True, "solve_time_s": 0.0}
-    from .planner import solve_ovs_any
-    res, note = solve_ovs_any(cfg, x0, x_goal, target_world, t_f, planner)
-    info = {"solver": res.solver, "success": bool(res.success), "status": str(res.status),
-            "iterations": int(res.iterations), "solve_time_s": float(res.solve_time_s),
-            "objective": float(res.objective)}
-    if note:
-        info["fallback_from"] = note
-    if not res.success:
-        raise FlightError(f"OVS planner failed ({res.solver}: {res.status}) for t_f = {t_f} s")
-    return res.trajectory, info
 
 
 class GaussMarkov:
@@ -271,112 +205,103 @@ def _as_log(log):
     return FlightLog(mcap_path=p, csv_path=p.with_suffix(".csv")), True
 
 
-def _replan(cfg, scenario, method, planner, ref, pred, t, t_f, x0, rec):
-    """One re-plan at time t from the estimated state x0 (see the module docstring);
-    fills ``rec`` and returns the new (Trajectory, accepted) or (None, False)."""
-    from .binding import TrackerError
-    from .pbvs import interpolate
-    from .planner import PlannerError, solve_ovs_c
-    cam = Camera.from_config(cfg)
-    T = t_f - t
-    P_f, v, psi_f, psi_rate = pred.predict(t_f)
-    p, yaw = goal_pose(cam, P_f, psi_f, scenario.desired_view)
-    xg = goal_state(p, yaw)
-    xg[6:9] = MovingGoal(cfg, scenario.desired_view, t_f, P_f, v, psi_f, psi_rate).state(t_f)[6:9]
-    P_mid = pred.predict(t + 0.5 * T)[0]
-    rec.update(remaining_s=T, goal=xg.tolist(), target_at_t_f=P_f.tolist(),
-               target_velocity=v.tolist(), target_mid=P_mid.tolist(), solved=True)
-    if method == "pbvs":
-        traj = interpolate(x0, xg, T, cfg.planner.N, g=cfg.model.g)
-        rec.update(status="interpolation", success=True, iterations=0, solve_ms=0.0,
-                   warm=False, cold_retry=False)
-        return traj, True
-    N = cfg.planner.N
-    tn = t + T * np.arange(N + 1) / N
-    X, _ = ref.sample(tn)                   # the previous plan on the new nodes
-    _, U = ref.sample(tn[:-1])
-    X[:, 5] += 2.0 * math.pi * round((x0[5] - X[0, 5]) / (2.0 * math.pi))
-    X[0] = x0
-    X[-1] = xg
-    X[-1, 5] = x0[5] + wrap_angle(xg[5] - x0[5])
-    res, err = None, ""
-    for warm in (True, False):              # warm start; one cold retry on failure
+
+
+def onboard_for(cfg: Config, lib=None, tracker=None):
+    """The :class:`~tavn_gen.binding.Onboard` core of the flight's library (one per loaded
+    library, reused by every flight of a process; re-initialised by :func:`fly`)."""
+    from .binding import Library, Onboard
+    if tracker is not None:
+        L = tracker.L
+    else:
+        L = lib if isinstance(lib, Library) else Library(library_path(cfg, lib))
+    if L.prefix != cfg.prefix:
+        raise FlightError(f"library {L.path} has prefix {L.prefix!r}, config wants {cfg.prefix!r}")
+    if L.manifest.get("config_hash") != cfg.hash():
+        raise FlightError(f"library {L.path} was generated from another config "
+                          f"(hash {L.manifest.get('config_hash', '?')[:12]}, config "
+                          f"{cfg.hash()[:12]}): rebuild it with `tavn-gen build --build`")
+    onb = getattr(L, "_onboard", None)
+    if onb is None:
         try:
-            if warm:
-                planner.set_guess(X, U)
-            res = solve_ovs_c(planner, cfg, x0, xg, P_mid, T, warm=warm)
-        except (TrackerError, PlannerError) as e:
-            res, err = None, str(e)
-            continue
-        if res.success:
-            break
-    ok = res is not None and res.success
-    c_ns = getattr(planner, "last_solve_ns", None)
-    rec.update(status=res.status if res is not None else f"error: {err}", success=ok,
-               iterations=int(res.iterations) if res is not None else -1,
-               solve_ms=(c_ns * 1e-6 if res is not None and c_ns is not None else math.nan),
-               warm=bool(ok and warm), cold_retry=not warm)
-    return (res.trajectory, True) if ok else (None, False)
+            onb = L._onboard = Onboard(L)
+        except (FileNotFoundError, AttributeError) as e:
+            raise FlightError(str(e)) from None
+    return onb
+
+
+def _latency_ticks(plan_latency, dt: float, solve_s: float) -> int:
+    """Whole ticks from plan_begin to the hand-over (>= 1; 0 only for zero latency)."""
+    if plan_latency == "measured":
+        return max(1, math.ceil(solve_s / dt - 1e-9))
+    return max(1, math.ceil(plan_latency / dt - 1e-9))
+
+
+def check_plan_latency(plan_latency, dt: float):
+    """The modelled planning latency (s, or ``"measured"``); :class:`ConfigError` else."""
+    if plan_latency is None:
+        return dt
+    if plan_latency == "measured":
+        return plan_latency
+    ok = not isinstance(plan_latency, bool) and isinstance(plan_latency, (int, float))
+    if not (ok and math.isfinite(plan_latency) and 0.0 <= plan_latency <= 10.0):
+        raise ConfigError(f"plan_latency = {plan_latency!r} is out of range; allowed [0, 10] s "
+                          "(rounded up to whole ticks, at least one; 0 = idealised, planned "
+                          "before the tick) or 'measured'")
+    return float(plan_latency)
 
 
 def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None, log=None,
-        tracker=None, observer=None, init_iterations: int = 10, planner=None,
-        replan_hz: float = 0.0) -> FlightResult:
-    """Fly one closed-loop flight (see the module docstring); ``log``: a FlightLog or an
-    MCAP path (a CSV is written beside it).  ``tracker`` / ``observer`` may be passed to
-    reuse loaded objects (the experiment workers do), ``planner`` too (the generated C
-    planner, made from the tracker's library when None); ``lib`` is the compiled library.
-    ``replan_hz``: 0 plans once at t = 0 (the paper); > 0 re-plans online at that rate
-    (module docstring), the records in ``FlightResult.replans``."""
+        tracker=None, observer=None, init_iterations: int | None = None, planner=None,
+        replan_hz: float = 0.0, onboard=None, plan_latency=None) -> FlightResult:
+    """Fly one closed-loop flight through the onboard core (see the module docstring).
+
+    ``log``: a FlightLog or an MCAP path (a CSV is written beside it).  ``onboard``: a
+    loaded :class:`~tavn_gen.binding.Onboard` to reuse (else the one of ``tracker``'s or
+    ``lib``'s library, see :func:`onboard_for`); ``observer`` and ``planner`` are
+    accepted for compatibility and unused (the core holds its own).  ``init_iterations``
+    is compiled into the core (``onboard.init_iterations``); another value is an error.
+    ``replan_hz``: 0 plans once (the paper); > 0 re-plans online at that rate, the
+    records in ``FlightResult.replans``.  ``plan_latency``: see the module docstring."""
+    from .binding import ONBOARD_OVS, ONBOARD_PBVS, PLAN_SOLVE
     if method not in METHODS:
         raise FlightError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     if not (isinstance(t_f, (int, float)) and math.isfinite(t_f) and t_f > 0):
         raise FlightError(f"t_f = {t_f!r}: must be a finite number of seconds > 0")
     replan_hz = check_replan_hz(replan_hz)
+    dt = cfg.observer.dt
+    latency = check_plan_latency(plan_latency, dt)
+    if init_iterations is not None and init_iterations != cfg.onboard.init_iterations:
+        raise FlightError(f"init_iterations = {init_iterations!r}: the core has "
+                          f"{cfg.onboard.init_iterations} compiled in (onboard.init_iterations"
+                          " of the config)")
     from .plant import Plant, Sensors
     wall0 = time.perf_counter()
     ss = np.random.SeedSequence([int(seed), 0x7A5])
     rng_det, rng_sens, rng_wind, rng_force = (np.random.default_rng(s) for s in ss.spawn(4))
+    cam = Camera.from_config(cfg)
 
     x0 = scenario.x0
-    x_goal, target_true = scenario.goal(cfg, rng_det)
+    # the host's detection at t = 0 (the same draws as the paper's detection model)
+    x_goal_det, target_true = scenario.goal(cfg, rng_det)
     x_goal_true, _ = scenario.goal(cfg, None)
-    target_det = detected_target(cfg, x_goal, scenario.desired_view)
-    det_std0 = None
+    det0 = (detected_target(cfg, x_goal_det, scenario.desired_view),
+            float(x_goal_det[5] - math.pi), detection_std(cfg, scenario))
     if scenario.detector == "camera":
-        found = camera_detect(cfg, scenario, 0.0, x0, x0, rng_det)
-        if found is None:
+        det0 = camera_detect(cfg, scenario, 0.0, x0, x0, rng_det)
+        if det0 is None:
             raise FlightError("the camera does not detect the tag from the start state")
-        target_det, facing0, det_std0 = found
-        x_goal = goal_state(*goal_pose(Camera.from_config(cfg), target_det, facing0,
-                                       scenario.desired_view))
     s_nom = scenario.nominal_speed(x_goal_true, t_f)
-    if tracker is None:
-        tracker, observer = load_controllers(cfg, lib)
-    else:
-        tracker.init()                      # a fresh tracker for every flight
-        if observer is None:
-            observer = CObserver(tracker.L.lib, observer_params(cfg), prefix=cfg.prefix)
-    if planner is None and method == "ovs":
-        from .binding import Planner
-        planner = Planner(tracker.L)
-    traj, plan_info = make_plan(cfg, method, x0, x_goal, target_det, t_f, planner)
-    ref = FlightReference(traj)
-    plans = [(0.0, traj)]
-    replans: list = []
-    moving = bool(getattr(scenario, "moving", False))
-    pred = rng_replan = None
-    next_replan = math.inf
-    if replan_hz > 0:
-        rng_replan = np.random.default_rng(ss.spawn(1)[0])
-        pred = TargetPredictor(detection_std(cfg, scenario))
-        pred.update(0.0, target_det, float(x_goal[5] - math.pi), det_std0)   # t = 0
-        n_replan = 1
-        next_replan = 1.0 / replan_hz
-    status_string = tracker.L.status_string
-    N = tracker.N                           # the compiled horizon and prediction step
-    dt_pred = tracker.dt
-    dt = cfg.observer.dt
+    onb = onboard if onboard is not None else onboard_for(cfg, lib, tracker)
+    onb.init()                                   # a fresh core for every flight
+    for name, st in (("set_view", onb.set_view(scenario.desired_view)),
+                     ("set_mission", onb.set_mission(ONBOARD_OVS if method == "ovs"
+                                                     else ONBOARD_PBVS, t_f, replan_hz))):
+        if st != 0:
+            raise FlightError(f"onboard {name}: status {st}: {onb.status_string(st)}")
+    status_string = onb.status_string
+    rng_replan = np.random.default_rng(ss.spawn(1)[0]) if replan_hz > 0 else None
+    next_det, n_det = (1.0 / replan_hz, 1) if replan_hz > 0 else (math.inf, 0)
     n_ticks = int(round((t_f + scenario.extra_time) / dt)) + 1
     plant = Plant(cfg)
     plant.reset(x0)
@@ -384,6 +309,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     w, fe = scenario.wind, scenario.external_force
     wind = GaussMarkov(w.mean, w.gust_std, w.gust_tau, dt, rng_wind)
     force = GaussMarkov(fe.constant, fe.gust_std, fe.gust_tau, dt, rng_force)
+    moving = bool(getattr(scenario, "moving", False))
 
     T = np.empty(n_ticks)
     PT = np.empty((n_ticks, 3))                 # the true tag centre per tick
@@ -393,33 +319,109 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     ST = np.empty(n_ticks, dtype=int)
     US = np.empty(n_ticks)
     QI = np.empty(n_ticks, dtype=int)
-    k_pred = dt_pred * np.arange(N + 1)
+    replans: list = []
+    plans: list = []
+    first = None                                 # (info, solve_s) of the first plan
+    target_det = None
+    pending = None                               # (tick of plan_end, record, solve_s)
+    over_latency = 0
+    stats = onb.Stats()
     two_pi = 2.0 * math.pi
     yaw_c = float(x0[5])
-    startup: list = []
     log, own_log = _as_log(log)
     # p_i of the metrics: the pixel of the desired view d_T^C (the principal point for
     # paper-sim, where it equals cfg.planner.pixel_target, the planner's p_i)
-    cam_pi = Camera.from_config(cfg).pixel_of_view(scenario.desired_view)
-    try:
+    cam_pi = cam.pixel_of_view(scenario.desired_view)
+
+    def give_detection(t, y, found):
+        P_d, f_d, s_d = found
+        p_c, q_c = camera_frame_detection(cam, y, P_d, f_d)
+        st = onb.detection(t, p_c, q_c, s_d)
+        if st != 0:
+            raise FlightError(f"onboard detection at t = {t:.2f} s: status {st}: "
+                              f"{status_string(st)}")
+
+    def finish_plan(t_now):
+        nonlocal pending, first
+        _, rec, solve_s = pending
+        pending = None
+        if rec is not None:
+            handed.add(id(rec))
+        st = onb.plan_end()
+        info = onb.plan_info()
+        if info["kind"] != PLAN_SOLVE:          # the moving goal refreshed, no solve
+            if rec is not None and log is not None:
+                log.write_replan(rec["t"], rec, None)
+            return
+        accepted = bool(info["accepted"])
+        traj = None
+        if accepted:
+            t0, Tp, Xp, Up = onb.plan()
+            n = Up.shape[0]
+            traj = Trajectory(t=Tp * (np.arange(n + 1) / n), x=Xp, u=Up,
+                              u_hover=np.array([0.0, 0.0, 0.0, cfg.model.g]))
+            plans.append((t0, traj))
+        if info["first"]:
+            first = (info, solve_s, st, traj)
+            if log is not None:
+                log.write_setup(target_true, scenario.target.facing_yaw,
+                                traj.x if traj is not None else None)
+            return
+        if rec is None:
+            return
+        pbvs = method == "pbvs"
+        rec.update(remaining_s=info["remaining"], goal=list(info["goal"]),
+                   target_at_t_f=list(info["target_final"]),
+                   target_velocity=list(info["target_velocity"]),
+                   target_mid=list(info["target_mid"]), solved=True,
+                   status="interpolation" if pbvs else status_string(info["status"]),
+                   success=accepted, iterations=0 if pbvs else int(info["iterations"]),
+                   solve_ms=solve_s * 1e3, warm=bool(info["warm"]),
+                   cold_retry=bool(info["cold_retry"]), accepted=accepted,
+                   handed_over_t=t_now)
         if log is not None:
-            log.write_setup(target_true, scenario.target.facing_yaw, traj.x)
+            log.write_replan(rec["t"], rec, traj.x if traj is not None else None)
+
+    def plan_now(k, t, rec):
+        """The planning thread: begin and solve now, hand over L ticks later."""
+        nonlocal pending, over_latency
+        if pending is not None:
+            return
+        st_b, due = onb.plan_begin(t)
+        if not due:
+            if st_b != 0:
+                raise FlightError(f"onboard plan_begin: status {st_b}: {status_string(st_b)}")
+            return
+        w0 = time.perf_counter()
+        onb.plan_solve()
+        solve_s = time.perf_counter() - w0
+        L_ticks = 0 if zero_latency else _latency_ticks(latency, dt, solve_s)
+        if solve_s > max(L_ticks, 1) * dt:
+            over_latency += 1
+        pending = (k + L_ticks, rec, solve_s)
+        if rec is not None:
+            rec["wall_ms"] = solve_s * 1e3
+
+    zero_latency = latency == 0.0
+    handed: set = set()                          # records whose plan was handed over
+    try:
         for k in range(n_ticks):
             t = k * dt
             xt = plant.state()
             y = sensors.measure(xt)
-            # continuous yaw for the tracker: the measured yaw unwrapped next to the last one
-            yaw_c += (y[5] - yaw_c + math.pi) % two_pi - math.pi
-            y[5] = yaw_c
-            if k == 0:
-                observer.reset(y)
-            else:
-                observer.update(y)
-            f_est = observer.force
-            tracker.set_disturbance(f_est)
+            yaw_c += (y[5] - yaw_c + math.pi) % two_pi - math.pi     # the record's yaw only
+            st = onb.set_state(t, y)
+            if st != 0:
+                raise FlightError(f"onboard set_state: status {st}: {status_string(st)}")
+            if pending is not None and k >= pending[0]:
+                finish_plan(t)               # handed over: active from this tick
             P_now = scenario.target_at(t) if moving else target_true
             PT[k] = P_now
-            if t >= next_replan - 1e-9:
+            rec = None
+            if k == 0:
+                give_detection(t, y, det0)
+                target_det = onb.target(0.0)[0]
+            elif t >= next_det - 1e-9:
                 rec = {"t": t, "detected": False, "solved": False, "accepted": False,
                        "status": "not visible"}
                 _, _, vis = target_pixels(cfg, xt[None, :], P_now)
@@ -427,55 +429,44 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                 if vis[0]:
                     found = (camera_detect(cfg, scenario, t, xt, y, rng_replan)
                              if scenario.detector == "camera"
-                             else (*detect(cfg, scenario, t, rng_replan), None))
+                             else (*detect(cfg, scenario, t, rng_replan),
+                                   detection_std(cfg, scenario)))
                     if found is None:
                         rec["status"] = "not detected"
                 if found is not None:
-                    P_d, f_d, s_d = found
-                    pred.update(t, P_d, f_d, s_d)
-                    rec.update(detected=True, target_detected=P_d.tolist(), status="detected")
-                    if t_f - t >= REPLAN_MIN_REMAINING - 1e-9:
-                        w0 = time.perf_counter()
-                        new, ok = _replan(cfg, scenario, method, planner, ref, pred, t, t_f,
-                                          y.copy(), rec)
-                        rec["wall_ms"] = (time.perf_counter() - w0) * 1e3
-                        if ok:
-                            ref = FlightReference(new, t0=t)
-                            plans.append((t, new))
-                        rec["accepted"] = ok
-                    if rec["accepted"] or t_f - t < REPLAN_MIN_REMAINING - 1e-9:
-                        P_e, v_e, f_e, r_e = pred.predict(t)
-                        ref.set_after(MovingGoal(cfg, scenario.desired_view, t, P_e, v_e,
-                                                 f_e, r_e))
+                    give_detection(t, y, found)
+                    rec.update(detected=True, target_detected=np.asarray(found[0]).tolist(),
+                               status="detected")
                 replans.append(rec)
-                if log is not None:
-                    log.write_replan(t, rec, ref.plan.x if rec["accepted"] else None)
-                n_replan += 1
-                next_replan = n_replan / replan_hz
-            xr, ur = ref.sample(t + k_pred)
-            shift = two_pi * round((yaw_c - xr[0, 5]) / two_pi)
-            if shift:
-                xr[:, 5] += shift
-            for j in range(N + 1):
-                tracker.set_reference(j, xr[j], ur[j] if j < N else None)
-            if k == 0:
-                # start-up: warm start on the reference, then iterate the RTI to convergence
-                # at the (hovering) initial state before the first command is applied
-                for j in range(N + 1):
-                    tracker.set_guess(j, xr[j], ur[j] if j < N else None)
-                startup = [tracker.step_status(y)[0] for _ in range(init_iterations)]
+                n_det += 1
+                next_det = n_det / replan_hz
+            if zero_latency:                 # idealised: planned in no time, before the tick
+                plan_now(k, t, rec)
+                if pending is not None:
+                    finish_plan(t)
             c0 = time.perf_counter_ns()
-            st, u = tracker.step_status(y)
+            st, u = onb.tick(t)
             c1 = time.perf_counter_ns()
-            QI[k] = tracker.qp_info()[0]
-            observer.predict(u)
+            onb.call_raw("stats_get", onb.handle, ctypes.byref(stats))
+            x_ref, _, f_est = onb.last_reference()
+            QI[k] = stats.last_qp_iterations
+            if not zero_latency:
+                plan_now(k, t, rec)
+            if rec is not None and id(rec) not in handed and (pending is None
+                                                               or pending[1] is not rec):
+                if rec["detected"] and pending is not None:
+                    rec["status"] = "detected (planner busy)"
+                if log is not None:             # nothing planned for this detection
+                    log.write_replan(rec["t"], rec, None)
+            xe = y.copy()
+            xe[5] = yaw_c
             T[k], XT[k], XE[k], XR[k], U[k], F[k], ST[k], US[k] = (
-                t, xt, y, xr[0], u, f_est, st, (c1 - c0) * 1e-3)
+                t, xt, xe, x_ref, u, f_est, st, (c1 - c0) * 1e-3)
             if log is not None:
                 if moving:
                     log.write_target(t, P_now, float(scenario.facing_at(t)))
                 pix, front, inimg = target_pixels(cfg, xt[None, :], P_now)
-                log.write_tick(t, xt, y, xr[0], u, f_est, pix[0], cam_pi, bool(front[0]),
+                log.write_tick(t, xt, xe, x_ref, u, f_est, pix[0], cam_pi, bool(front[0]),
                                bool(inimg[0]), int(st), status_string(int(st)),
                                US[k], int(QI[k]))
             if k + 1 < n_ticks:
@@ -490,16 +481,30 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     finally:
         if own_log:
             log.close()
-    plan_info = dict(plan_info, startup_iterations=len(startup),
-                     startup_statuses=sorted({int(c) for c in startup}),
-                     startup_final_status=int(startup[-1]) if startup else None)
+    if first is None:
+        raise FlightError(f"{method} flight (t_f = {t_f}, seed {seed}): the core accepted no plan")
+    info0, solve0, st0, traj = first
+    fallback = bool(info0["fallback"])
+    plan_info = {"solver": "interpolation" if method == "pbvs" else
+                 ("pbvs fallback" if fallback else "c"),
+                 "success": bool(info0["accepted"]) and not fallback,
+                 "status": status_string(info0["status"] if method == "ovs" else 0),
+                 "iterations": int(info0["iterations"]), "solve_time_s": solve0,
+                 "objective": float(info0["objective"]),
+                 "startup_iterations": int(cfg.onboard.init_iterations),
+                 "startups": int(stats.startups),
+                 "startup_final_status": int(stats.startup_last_status)}
+    if fallback:
+        plan_info["fallback_from"] = f"C planner: {status_string(info0['status'])}"
     t_end = float(T[-1])
     if moving:
         x_goal_true = scenario.goal_at(cfg, t_end)
     if replan_hz > 0:
         # the goal the vehicle was last sent to: the (moving) reference at the last tick
-        x_goal = ref.sample(np.array([t_end]))[0][0].copy()
-        x_goal[5] = wrap_angle(x_goal[5])
+        x_goal = XR[-1].copy()
+    else:
+        x_goal = np.array(info0["goal"])
+    x_goal[5] = wrap_angle(x_goal[5])
     metrics = compute_metrics(cfg, T, XT, U, PT if moving else target_true, t_f, x_goal,
                               statuses=ST, solve_us=US, x_goal_true=x_goal_true, p_i=cam_pi)
     metrics["qp_iter_max"] = int(QI.max())
@@ -509,13 +514,17 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
         n_replans=len(solved), replan_failed=sum(not r["accepted"] for r in solved),
         replan_not_visible=sum(not r["detected"] for r in replans),
         replan_solve_ms_max=max(ms) if ms else math.nan,
-        replan_solve_ms_median=float(np.median(ms)) if ms else math.nan)
+        replan_solve_ms_median=float(np.median(ms)) if ms else math.nan,
+        replan_over_latency=over_latency,
+        onboard_mode_ticks=dict(zip(("waiting", "hold_start", "mission", "hold_goal", "safe"),
+                                    (int(v) for v in stats.mode_ticks))))
     codes, counts = np.unique(ST, return_counts=True)
     status_counts = {status_string(int(c)): int(n) for c, n in zip(codes, counts)}
     return FlightResult(method=method, t_f=float(t_f), seed=int(seed), s_nom=s_nom, x0=x0,
                         x_goal=x_goal, x_goal_true=x_goal_true, target_world=target_true,
                         target_detected=target_det, t=T, x_true=XT, x_est=XE, x_ref=XR, u=U,
-                        f_ext=F, status=ST, qp_iterations=QI, step_us=US, plan=traj, plan_info=plan_info,
-                        metrics=metrics, p_i=cam_pi, wall_s=time.perf_counter() - wall0,
-                        status_counts=status_counts, replan_hz=replan_hz, replans=replans,
+                        f_ext=F, status=ST, qp_iterations=QI, step_us=US, plan=traj,
+                        plan_info=plan_info, metrics=metrics, p_i=cam_pi,
+                        wall_s=time.perf_counter() - wall0, status_counts=status_counts,
+                        replan_hz=replan_hz, replans=replans,
                         target_path=PT if moving else None, plans=plans)

@@ -14,7 +14,8 @@ import pytest
 
 from tavn_gen.camera import Camera
 from tavn_gen.config import ConfigError
-from tavn_gen.detection import MovingGoal, TargetPredictor, detection_std
+from tavn_gen.detection import detection_std
+from oracles import MovingGoal, TargetPredictor
 from tavn_gen.experiment import json_safe, run_experiment
 from tavn_gen.flight import check_replan_hz, fly, load_controllers
 from tavn_gen.flightlog import read_mcap

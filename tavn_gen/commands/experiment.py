@@ -14,6 +14,10 @@ def add_arguments(p) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="worker processes (default: the number of cores available)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial i uses seed + i)")
+    p.add_argument("--plan-latency", type=float, default=None, metavar="S",
+                   help="modelled planning latency: a plan is handed to the control loop this "
+                        "long after its detection, rounded up to whole ticks (default: one "
+                        "control period; 0 = idealised, planned before the tick)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>)")
     p.add_argument("--replan", type=float, nargs="+", default=None, metavar="HZ",
@@ -37,7 +41,7 @@ def run(args) -> int:
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
                          seed=args.seed, lib=args.lib, progress=not args.quiet,
-                         replan_values=hz)
+                         replan_values=hz, plan_latency=args.plan_latency)
     print(f"Experiment {sc.name}: {len(res['runs'])} runs × {res['trials']} trial(s) on "
           f"{res['jobs']} worker(s) in {res['wall_s']:.1f} s\n")
     if not sc.moving:     # the paper's tables (a moving target is not the paper's setup)

@@ -20,6 +20,10 @@ def add_arguments(p) -> None:
                    help="online re-planning rate in Hz: a fresh detection, a constant-velocity "
                         "prediction of the target and a warm-started re-plan at that rate "
                         "(0 = plan once at the start, as the paper; default: 0)")
+    p.add_argument("--plan-latency", type=float, default=None, metavar="S",
+                   help="modelled planning latency: a plan is handed to the control loop this "
+                        "long after its detection, rounded up to whole ticks (default: one "
+                        "control period; 0 = idealised, planned before the tick)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>, "
                         "built when missing or stale)")
@@ -41,7 +45,7 @@ def run(args) -> int:
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
     res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
-              replan_hz=replan)
+              replan_hz=replan, plan_latency=args.plan_latency)
     m = res.metrics
     print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
