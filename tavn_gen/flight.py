@@ -217,10 +217,10 @@ def onboard_for(cfg: Config, lib=None, tracker=None):
         L = lib if isinstance(lib, Library) else Library(library_path(cfg, lib))
     if L.prefix != cfg.prefix:
         raise FlightError(f"library {L.path} has prefix {L.prefix!r}, config wants {cfg.prefix!r}")
-    if L.manifest.get("config_hash") != cfg.hash():
+    if L.manifest.get("config_hash") != cfg.codegen_hash():
         raise FlightError(f"library {L.path} was generated from another config "
                           f"(hash {L.manifest.get('config_hash', '?')[:12]}, config "
-                          f"{cfg.hash()[:12]}): rebuild it with `tavn-gen build --build`")
+                          f"{cfg.codegen_hash()[:12]}): rebuild it with `tavn-gen build --build`")
     onb = getattr(L, "_onboard", None)
     if onb is None:
         try:

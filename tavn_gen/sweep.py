@@ -212,15 +212,15 @@ def plan_flights(cfg: Config, scenario, axes: list[Axis], trials: int = 1, seed:
     out, libs = [], {}
     for ip, point in enumerate(points):
         c, s = point_setup(cfg, scenario, point)
-        if c.hash() not in libs:
-            libs[c.hash()] = str(library_path(c, lib if c.hash() == cfg.hash() else None))
+        if c.codegen_hash() not in libs:
+            libs[c.codegen_hash()] = str(library_path(c, lib if c.codegen_hash() == cfg.codegen_hash() else None))
         t_fs = [point["t_f"]] if "t_f" in point else list(s.t_f_values)
         methods = [point["method"]] if "method" in point else list(METHODS)
         hz = point.get("replan_hz", 0.0)
         for tf in t_fs:
             for i in range(trials):
                 for m in methods:
-                    out.append(SweepFlight(ip, point, c, s, libs[c.hash()],
+                    out.append(SweepFlight(ip, point, c, s, libs[c.codegen_hash()],
                                            (m, float(tf), seed + i, True, hz)))
         if len(out) > MAX_FLIGHTS:
             raise ConfigError(f"sweep: more than {MAX_FLIGHTS} flights; reduce the grid")
