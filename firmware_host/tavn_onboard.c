@@ -511,7 +511,7 @@ int tavn_onboard_plan_begin(tavn_onboard *o, double t, int *due)
     for (w = 0; w < 3; ++w)
         if (w != o->active && w != o->ready) break;
     p = &o->plan[w];
-    in = &o->info;
+    in = &o->work_info;
     memset(in, 0, sizeof *in);
     in->t = t;
     in->remaining = o->t_start + o->t_f - t;
@@ -580,11 +580,10 @@ int tavn_onboard_plan_solve(tavn_onboard *o)
     if (s) return s;
     if (o->work < 0) return TAVN_OK;
     p = &o->plan[o->work];
-    in = &o->info;
+    in = &o->work_info;
     if (in->kind != TAVN_ONBOARD_PLAN_SOLVE || in->solved) return status_of(in);
     first = in->first;
     in->solved = 1;
-    o->stats.plans_solved += 1;
     copy(goal, in->goal, NX);
     goal[5] = in->x0[5] + tavn_wrap(goal[5] - in->x0[5]);
     if (o->method == TAVN_ONBOARD_PBVS) {
@@ -603,7 +602,6 @@ int tavn_onboard_plan_solve(tavn_onboard *o)
         } else {
             if (attempt == 1 && !first) {
                 in->cold_retry = 1;
-                o->stats.cold_retries += 1;
             }
             tavn_planner_reset(&o->planner);
         }
@@ -620,12 +618,10 @@ int tavn_onboard_plan_solve(tavn_onboard *o)
             tavn_planner_get_solution(&o->planner, k, p->x[k], k < NP ? p->u[k] : NULL);
         p->method = TAVN_ONBOARD_OVS;
         in->accepted = 1;
-        if (in->warm) o->stats.warm_accepted += 1;
     } else if (first) {
         pbvs_plan(p, in->x0, goal, p->T);
         in->accepted = 1;
         in->fallback = 1;
-        o->stats.plans_fallback += 1;
     } else {
         in->accepted = 0;
     }
@@ -637,32 +633,41 @@ int tavn_onboard_plan_end(tavn_onboard *o)
     int s = valid(o), w;
     tavn_onboard_plan *p;
     tavn_onboard_plan_info *in;
+    tavn_onboard_stats *c;
     if (s) return s;
     if (o->work < 0) return TAVN_OK;
     w = o->work;
     p = &o->plan[w];
-    in = &o->info;
+    in = &o->work_info;
+    c = &o->stats;
     o->work = -1;
     if (in->kind == TAVN_ONBOARD_PLAN_SOLVE && !in->solved) {
-        o->stats.plans_rejected += 1;          /* begun but never solved: dropped */
+        c->plans_rejected += 1;          /* begun but never solved: dropped */
+        o->info = *in;
         return TAVN_ONBOARD_PLAN_REJECTED;
     }
     s = status_of(in);
-    if (in->kind == TAVN_ONBOARD_PLAN_SOLVE && !in->accepted) {
-        o->stats.plans_rejected += 1;
-        return s;
-    }
     if (in->kind == TAVN_ONBOARD_PLAN_SOLVE) {
+        c->plans_solved += 1;
+        c->cold_retries += in->cold_retry;
+        c->warm_accepted += in->accepted && in->warm;
+        c->plans_fallback += in->fallback;
+        if (!in->accepted) {
+            c->plans_rejected += 1;
+            o->info = *in;
+            return s;
+        }
         if (!in->first)    /* a re-plan: after its end the goal moves with the target */
             plan_set_after(p, o->c, p->after_t, p->after_P, p->after_v, p->after_facing,
                            p->after_rate);
-        o->stats.plans_accepted += 1;
+        c->plans_accepted += 1;
     } else {
-        o->stats.goal_updates += 1;
+        c->goal_updates += 1;
     }
     o->seq += 1;
     p->seq = o->seq;
     in->seq = o->seq;
+    o->info = *in;
     o->ready = w;
     return s;
 }

@@ -116,7 +116,7 @@ typedef struct tavn_onboard_plan {
     int seq;                  /* 1, 2, ... per published plan */
 } tavn_onboard_plan;
 
-/* The last plan_step that did work (kind != NONE). */
+/* The last plan_step that did work (kind != NONE), published by plan_end. */
 typedef struct tavn_onboard_plan_info {
     double t;                 /* plan_begin time */
     double remaining;         /* t_start + t_f - t */
@@ -158,7 +158,8 @@ typedef struct tavn_onboard {
     tavn_observer observer;
     tavn_onboard_filter filter;
     tavn_onboard_plan plan[3];     /* triple buffer: active, published, in flight */
-    tavn_onboard_plan_info info;
+    tavn_onboard_plan_info info;       /* the last finished plan_step (plan_end) */
+    tavn_onboard_plan_info work_info;  /* the plan in flight (plan_begin, plan_solve) */
     tavn_onboard_stats stats;
     double view[3];                /* desired view d_T^C */
     double c[3];                   /* p_CB + R_BC d_T^C (body) */
