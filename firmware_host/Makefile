@@ -1,7 +1,8 @@
 # The onboard core (tavn_onboard.c/.h) built against a tavn-gen output folder:
 #   make -C firmware_host GEN=../generated/neo            -> build/libtavn_onboard.a
 #   make -C firmware_host GEN=DIR CC=aarch64-linux-gnu-gcc AR=aarch64-linux-gnu-ar
-#   make -C firmware_host GEN=DIR stack                    -> frame sizes (-fstack-usage)
+#   make -C firmware_host GEN=DIR stack                    -> worst stack per entry point
+#                                                             (GCC >= 10: -fcallgraph-info=su)
 #   make -C firmware_host GEN=DIR sizes                    -> code size (size) of the objects
 # The generated folder's prefix (its *_manifest.json) is substituted for tavn_/TAVN_,
 # as `tavn-gen build` does when it copies the core into the folder's own library.
@@ -9,6 +10,7 @@ GEN    ?= ../generated/neo
 CC     ?= cc
 AR     ?= ar
 SIZE   ?= size
+PYTHON ?= python3
 CFLAGS ?= -std=c99 -O2 -fno-math-errno -Wall -Wextra -Wpedantic
 OUT    ?= build
 
@@ -48,9 +50,21 @@ $(OUT)/lib$(P)_onboard.a: $(CORE_O)
 $(OUT)/gen/%.o: $(GEN)/%.c $(wildcard $(GEN)/*.h) | $(OUT)/gen
 	$(CC) $(CFLAGS) -fstack-usage -I$(GEN) -c $< -o $@
 
-# frame sizes of every function the core runs (core and generated solvers), largest first
-stack: $(CORE_O) $(GEN_OBJS)
-	@cat $(OUT)/*.su $(OUT)/gen/*.su | sed 's/^[^:]*:[0-9]*:[0-9]*://' | sort -t'	' -k2 -n -r | head -n 25
+# the worst stack depth of every entry point: frame sizes (as -fstack-usage reports them)
+# summed along the deepest path of GCC's call graph
+CI_OBJS = $(OUT)/ci/$(P)_onboard.o $(patsubst $(GEN)/%.c,$(OUT)/ci/%.o,$(GEN_SRCS))
+
+$(OUT)/ci:
+	mkdir -p $@
+
+$(OUT)/ci/$(P)_onboard.o: $(CORE_C) $(CORE_H) | $(OUT)/ci
+	$(CC) $(CFLAGS) -fcallgraph-info=su -I$(OUT) -I$(GEN) -c $(CORE_C) -o $@
+
+$(OUT)/ci/%.o: $(GEN)/%.c $(wildcard $(GEN)/*.h) | $(OUT)/ci
+	$(CC) $(CFLAGS) -fcallgraph-info=su -I$(GEN) -c $< -o $@
+
+stack: $(CI_OBJS)
+	@$(PYTHON) worst_stack.py $(OUT)/ci/*.ci
 
 sizes: $(CORE_O) $(GEN_OBJS)
 	@$(SIZE) $(CORE_O) $(GEN_OBJS)
