@@ -445,3 +445,114 @@ def test_generated_core_is_the_firmware_source(neo_build):
     from pathlib import Path
     for name in ("tavn_onboard.c", "tavn_onboard.h"):
         assert (neo_build / name).read_text() == (Path("firmware_host") / name).read_text()
+
+
+# ------------------------------------------------------------------ the hand-over
+def test_plan_hand_over_in_three_phases(cfg, cam, onb):
+    """A planning thread's sequence: ticks go on with the old plan while one is in
+    flight; begin and set_mission answer BUSY; the plan is active at the first tick
+    after plan_end, not before."""
+    dt = cfg.observer.dt
+    assert onb.set_view(VIEW) == 0 and onb.set_mission(ONBOARD_OVS, 6.6, 2.0) == 0
+    assert onb.set_state(0.0, X0) == 0 and detect(onb, cam, 0.0, X0) == 0
+    st, due = onb.plan_begin(0.0)
+    assert st == 0 and due
+    for k in range(3):                         # the control loop runs on, holding the start
+        assert onb.set_state(k * dt, X0) == 0 and onb.tick(k * dt)[0] == 0
+        assert mode(onb) == "hold_start"
+    assert onb.plan_begin(0.03) == (binding.ONBOARD_BUSY, False)
+    assert onb.set_mission(ONBOARD_PBVS, 5.0, 0.0) == binding.ONBOARD_BUSY
+    assert onb.plan_info()["seq"] == 0         # nothing published yet
+    assert onb.plan_solve() == 0
+    assert onb.set_state(0.03, X0) == 0 and onb.tick(0.03)[0] == 0
+    assert mode(onb) == "hold_start"           # solved, not handed over
+    assert onb.plan_end() == 0 and onb.plan_info()["seq"] == 1
+    assert mode(onb) == "hold_start"
+    assert onb.set_state(0.04, X0) == 0 and onb.tick(0.04)[0] == 0
+    s = onb.stats()
+    assert mode(onb) == "mission" and s["plan_seq_active"] == 1 and s["plans_accepted"] == 1
+    # plan_end without plan_solve drops the plan
+    assert detect(onb, cam, 0.5, X0) == 0
+    st, due = onb.plan_begin(0.5)
+    assert st == 0 and due
+    assert onb.plan_end() == binding.ONBOARD_PLAN_REJECTED
+    assert onb.stats()["plan_seq_active"] == 1 and onb.plan_info()["seq"] == 0
+
+
+# ------------------------------------------------------------------ the onboard: config block
+@pytest.mark.parametrize("key,value,words", [
+    ("control_hz", 50.0, ["onboard.control_hz", "1/observer.dt"]),
+    ("state_timeout", 0.0, ["onboard.state_timeout", "(0, 10]"]),
+    ("replan_hz", 30.0, ["onboard.replan_hz", "[0, 20]"]),
+    ("meas_std", [0.1, 0.1, 0.0, 0.02], ["onboard.meas_std[2]", "(0, 100]"]),
+    ("desired_view", [0.0, 0.0, -1.0], ["onboard.desired_view[2]", "in front"]),
+    ("safe_thrust", 30.0, ["onboard.safe_thrust", "[5, 20]"]),
+    ("init_iterations", 2.5, ["onboard.init_iterations", "integer"]),
+    ("bogus", 1.0, ["onboard.bogus", "unknown key"]),
+])
+def test_onboard_config_validation(key, value, words):
+    from tavn_gen.config import ConfigError, default_dict, from_dict
+    d = default_dict()
+    d["onboard"][key] = value
+    with pytest.raises(ConfigError) as ei:
+        from_dict(d)
+    for w in words:
+        assert w in str(ei.value), (w, str(ei.value))
+
+
+def test_onboard_block_is_optional_and_generated(cfg):
+    from tavn_gen import codegen
+    from tavn_gen.config import default_dict, from_dict
+    d = default_dict()
+    d.pop("onboard")
+    c = from_dict(d)
+    assert c.onboard.state_timeout == 0.1 and c.onboard.safe_thrust is None
+    d["onboard"] = {"state_timeout": 0.25, "safe_thrust": 9.0, "control_hz": 100.0}
+    h = codegen.render(from_dict(d))["tavn_onboard_params.h"]
+    assert "#define TAVN_ONBOARD_STATE_TIMEOUT 0.25 " in h
+    assert "#define TAVN_ONBOARD_SAFE_THRUST 9.0 " in h
+    assert "#define TAVN_ONBOARD_CONTROL_HZ 100.0 " in h
+    assert "tavn_onboard_view[3] = { 0.0, 0.0, 4.0 }" in h
+
+
+@pytest.mark.slow
+def test_firmware_makefile_with_another_prefix(tmp_path):
+    """The core from firmware_host/ against a prefix-quad build: the Makefile substitutes
+    the prefix exactly as codegen does for the folder's own copy."""
+    from tavn_gen import codegen
+    from tavn_gen.config import default_dict, from_dict
+    d = default_dict()
+    d["prefix"] = "quad"
+    gen = tmp_path / "gen"
+    codegen.generate(from_dict(d), gen)
+    out = tmp_path / "out"
+    r = subprocess.run(["make", "-C", "firmware_host", f"GEN={gen}", f"OUT={out}",
+                        "CFLAGS=-std=c99 -O1 -Wall -Wextra -Wpedantic -Werror"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for name in ("quad_onboard.c", "quad_onboard.h"):
+        assert (out / name).read_text() == (gen / name).read_text()
+    assert (out / "libquad_onboard.a").is_file()
+
+
+# ------------------------------------------------------------------ the host's latency model
+@pytest.mark.slow
+def test_fly_hands_plans_over_after_the_latency(cfg, neo_build):
+    """Re-plans handed over one tick after their detection (the default), L ticks for a
+    longer latency, at once for 0; the flights differ only by that."""
+    from tavn_gen.flight import fly
+    from tavn_gen.scenario import default_dict, from_dict
+    d = default_dict("moving-target")
+    d.update(name="moving-short", extra_time=0.5)
+    sc = from_dict(d)
+    runs = {lat: fly(cfg, sc, "ovs", 5.1, seed=1, lib=neo_build, replan_hz=2.0,
+                     plan_latency=lat) for lat in (None, 0.0, 0.035)}
+    for lat, ticks in ((None, 1), (0.0, 0), (0.035, 4)):
+        solved = [r for r in runs[lat].replans if r["solved"]]
+        assert len(solved) == 8 and all(r["accepted"] for r in solved)
+        for r in solved:
+            assert r["handed_over_t"] == pytest.approx(r["t"] + ticks * cfg.observer.dt)
+        assert runs[lat].metrics["onboard_mode_ticks"]["hold_start"] == ticks   # the first plan
+    assert not np.array_equal(runs[None].x_true, runs[0.0].x_true)
+    assert np.allclose(runs[None].x_true[-1, :3], runs[0.0].x_true[-1, :3], atol=0.05)
+    assert all(runs[lat].metrics["final_pos_err_true"] < 0.2 for lat in runs)
