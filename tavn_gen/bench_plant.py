@@ -52,7 +52,7 @@ def run(args) -> int:
     for seed in range(3):
         r = fly(cfg, sc, "pbvs", 7.0, seed=seed, tracker=tracker, observer=observer)
         walls.append(r.wall_s / (r.t[-1] / 10.0))
-    print(f"| closed-loop flight (plant + C observer + C tracker), per 10 s | "
+    print(f"| closed-loop flight (plant + C onboard core), per 10 s | "
           f"{statistics.median(walls):.3f} | {_pct(walls, 95):.3f} | {max(walls):.3f} | "
           f"{10.0 / statistics.median(walls):.0f}x |")
     return 0

@@ -103,7 +103,7 @@ class FlightResult:
     f_ext: np.ndarray             # (M, 3) observer estimate
     status: np.ndarray            # (M,) tracker status
     qp_iterations: np.ndarray     # (M,) active-set iterations of the tracker's QP
-    step_us: np.ndarray           # (M,) tracker call time
+    step_us: np.ndarray           # (M,) onboard tick call time (observer, references, RTI step)
     plan: object                  # the Trajectory flown
     plan_info: dict
     metrics: dict
