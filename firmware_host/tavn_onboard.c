@@ -725,7 +725,12 @@ int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
         o->ready = -1;
         o->stats.plan_seq_active = o->plan[o->active].seq;
     }
+    if (o->ticked) {                   /* the observer assumes one control period per tick */
+        double dt_tick = t - o->t_last_tick, period = 1.0 / TAVN_ONBOARD_CONTROL_HZ;
+        if (fabs(dt_tick - period) > 0.5 * period) o->stats.ticks_off_rate += 1;
+    }
     o->t_last_tick = t;
+    o->ticked = 1;
     if (!o->have_state) {
         o->stats.mode_ticks[o->mode] += 1;
         return TAVN_ONBOARD_NO_STATE;

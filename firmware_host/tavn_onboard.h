@@ -150,6 +150,7 @@ typedef struct tavn_onboard_stats {
     int startups, startup_last_status;
     int last_tracker_status, last_qp_iterations;
     int plan_seq_active;
+    int ticks_off_rate;       /* ticks more than half a period off 1/TAVN_ONBOARD_CONTROL_HZ */
 } tavn_onboard_stats;
 
 typedef struct tavn_onboard {
@@ -165,13 +166,13 @@ typedef struct tavn_onboard {
     double c[3];                   /* p_CB + R_BC d_T^C (body) */
     double x_est[TAVN_NX];         /* last state, yaw continuous */
     double t_state;
-    double t_last_tick;
+    double t_last_tick;            /* time of the last tick (ticked: 1 after the first) */
     double t_f, replan_hz, t_start, next_replan;
     double hold[TAVN_NX];          /* HOLD_START reference */
     double x_ref0[TAVN_NX], u_ref0[TAVN_NU]; /* reference at the last tick */
     double f_ext[3];
     double u_last[TAVN_NU];
-    int have_state, state_new, obs_ready;
+    int have_state, state_new, obs_ready, ticked;
     int method, mission;           /* mission: 1 after set_mission */
     int n_replan;
     int det_new;                   /* a detection since the last plan_begin */

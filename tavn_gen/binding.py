@@ -455,7 +455,7 @@ def onboard_structs(nx: int):
                         "plans_rejected", "plans_fallback", "goal_updates", "warm_accepted",
                         "cold_retries", "tracker_nonzero", "tracker_errors", "observer_errors",
                         "startups", "startup_last_status", "last_tracker_status",
-                        "last_qp_iterations", "plan_seq_active")]
+                        "last_qp_iterations", "plan_seq_active", "ticks_off_rate")]
 
     class PlanInfo(ctypes.Structure):
         _fields_ = [("t", d), ("remaining", d), ("x0", d * nx), ("goal", d * nx),

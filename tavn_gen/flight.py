@@ -515,7 +515,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
         replan_not_visible=sum(not r["detected"] for r in replans),
         replan_solve_ms_max=max(ms) if ms else math.nan,
         replan_solve_ms_median=float(np.median(ms)) if ms else math.nan,
-        replan_over_latency=over_latency,
+        replan_over_latency=over_latency, onboard_ticks_off_rate=int(stats.ticks_off_rate),
         onboard_mode_ticks=dict(zip(("waiting", "hold_start", "mission", "hold_goal", "safe"),
                                     (int(v) for v in stats.mode_ticks))))
     codes, counts = np.unique(ST, return_counts=True)

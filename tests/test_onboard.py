@@ -302,6 +302,7 @@ def test_mode_transitions(cfg, cam, onb):
     assert st == 0 and mode(onb) == "hold_goal" and s["last_reason"] == 5
     assert s["startups"] == n_startups + 1 and in_bounds(cfg, u)
     assert s["mode_entries"][4] == 1 and s["mode_ticks"][4] == 2
+    assert s["ticks_off_rate"] == 2            # t = 0 ticked twice, the jump to the stale tick
     # a new mission -> hold the start again, waiting for a plan
     assert onb.set_mission(ONBOARD_PBVS, 5.0, 0.0) == 0
     assert mode(onb) == "hold_start" and onb.stats()["last_reason"] == 6
