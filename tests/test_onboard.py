@@ -376,6 +376,11 @@ def test_bad_input_at_every_entry_point(cfg, cam, onb):
         ("target", [(o, nan, None, None, None, None)]),
         ("goal", [(o, None, _dp([0, 0, 0]), 0.0, 0.0, _dp(np.zeros(9))),
                   (o, _dp(TAG), _dp([0, 0, 0]), nan, 0.0, _dp(np.zeros(9)))]),
+        ("stats_get", [(None, ctypes.byref(onb.Stats()))]),
+        ("plan_info_get", [(None, ctypes.byref(onb.PlanInfo()))]),
+        ("plan_node", [(o, -1, None, None, None, None), (o, 99, None, None, None, None),
+                       (o, 0, None, None, None, None), (None, 0, None, None, None, None)]),
+        ("last_reference", [(None, None, None, None)]),
     ]:
         for a in args:
             s = onb.call_raw(call, *a)
