@@ -103,7 +103,7 @@ class FlightResult:
     f_ext: np.ndarray             # (M, 3) observer estimate
     status: np.ndarray            # (M,) tracker status
     qp_iterations: np.ndarray     # (M,) active-set iterations of the tracker's QP
-    step_us: np.ndarray           # (M,) tracker call time
+    step_us: np.ndarray           # (M,) onboard tick call time (observer, references, RTI step)
     plan: object                  # the Trajectory flown
     plan_info: dict
     metrics: dict
@@ -515,7 +515,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
         replan_not_visible=sum(not r["detected"] for r in replans),
         replan_solve_ms_max=max(ms) if ms else math.nan,
         replan_solve_ms_median=float(np.median(ms)) if ms else math.nan,
-        replan_over_latency=over_latency,
+        replan_over_latency=over_latency, onboard_ticks_off_rate=int(stats.ticks_off_rate),
         onboard_mode_ticks=dict(zip(("waiting", "hold_start", "mission", "hold_goal", "safe"),
                                     (int(v) for v in stats.mode_ticks))))
     codes, counts = np.unique(ST, return_counts=True)

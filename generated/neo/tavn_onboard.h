@@ -116,7 +116,7 @@ typedef struct tavn_onboard_plan {
     int seq;                  /* 1, 2, ... per published plan */
 } tavn_onboard_plan;
 
-/* The last plan_step that did work (kind != NONE). */
+/* The last plan_step that did work (kind != NONE), published by plan_end. */
 typedef struct tavn_onboard_plan_info {
     double t;                 /* plan_begin time */
     double remaining;         /* t_start + t_f - t */
@@ -150,6 +150,7 @@ typedef struct tavn_onboard_stats {
     int startups, startup_last_status;
     int last_tracker_status, last_qp_iterations;
     int plan_seq_active;
+    int ticks_off_rate;       /* ticks more than half a period off 1/TAVN_ONBOARD_CONTROL_HZ */
 } tavn_onboard_stats;
 
 typedef struct tavn_onboard {
@@ -158,19 +159,20 @@ typedef struct tavn_onboard {
     tavn_observer observer;
     tavn_onboard_filter filter;
     tavn_onboard_plan plan[3];     /* triple buffer: active, published, in flight */
-    tavn_onboard_plan_info info;
+    tavn_onboard_plan_info info;       /* the last finished plan_step (plan_end) */
+    tavn_onboard_plan_info work_info;  /* the plan in flight (plan_begin, plan_solve) */
     tavn_onboard_stats stats;
     double view[3];                /* desired view d_T^C */
     double c[3];                   /* p_CB + R_BC d_T^C (body) */
     double x_est[TAVN_NX];         /* last state, yaw continuous */
     double t_state;
-    double t_last_tick;
+    double t_last_tick;            /* time of the last tick (ticked: 1 after the first) */
     double t_f, replan_hz, t_start, next_replan;
     double hold[TAVN_NX];          /* HOLD_START reference */
     double x_ref0[TAVN_NX], u_ref0[TAVN_NU]; /* reference at the last tick */
     double f_ext[3];
     double u_last[TAVN_NU];
-    int have_state, state_new, obs_ready;
+    int have_state, state_new, obs_ready, ticked;
     int method, mission;           /* mission: 1 after set_mission */
     int n_replan;
     int det_new;                   /* a detection since the last plan_begin */
