@@ -3,6 +3,7 @@
 #   make -C firmware_host GEN=DIR CC=aarch64-linux-gnu-gcc AR=aarch64-linux-gnu-ar
 #   make -C firmware_host GEN=DIR stack                    -> frame sizes (-fstack-usage)
 #   make -C firmware_host GEN=DIR sizes                    -> code size (size) of the objects
+#   make -C firmware_host GEN=DIR runner                   -> build/tavn_runner (runner.mk)
 # The generated folder's prefix (its *_manifest.json) is substituted for tavn_/TAVN_,
 # as `tavn-gen build` does when it copies the core into the folder's own library.
 GEN    ?= ../generated/neo
@@ -28,7 +29,7 @@ GEN_OBJS = $(patsubst $(GEN)/%.c,$(OUT)/gen/%.o,$(GEN_SRCS))
 
 .PHONY: all stack sizes clean
 
-all: $(OUT)/lib$(P)_onboard.a
+all: $(OUT)/lib$(P)_onboard.a $(OUT)/tavn_runner
 
 $(OUT) $(OUT)/gen:
 	mkdir -p $@
@@ -57,3 +58,5 @@ sizes: $(CORE_O) $(GEN_OBJS)
 
 clean:
 	rm -rf $(OUT)
+
+include runner.mk

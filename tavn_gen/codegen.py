@@ -226,7 +226,9 @@ def _onboard_context(cfg: Config) -> dict:
     st = cfg.model.g if ob.safe_thrust is None else ob.safe_thrust
     return {"ob": ob, "ob_control_hz": repr(float(hz)), "ob_safe_thrust": repr(float(st)),
             "ob_meas_std": _floats(ob.meas_std), "ob_rate_prior_std": _floats(ob.rate_prior_std),
-            "ob_view": _floats(ob.desired_view)}
+            "ob_view": _floats(ob.desired_view),
+            "ob_thrust_c0": repr(float(ob.thrust_map.coefficients(cfg.model.g)[0])),
+            "ob_thrust_c1": repr(float(ob.thrust_map.coefficients(cfg.model.g)[1]))}
 
 
 def generate(cfg: Config, out: str | Path) -> BuildResult:

@@ -156,6 +156,24 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class ThrustMapConfig:
+    """The runner's thrust map: SET_ATTITUDE_TARGET.thrust (0..1) = c0 + c1·T with T the
+    mass-normalised thrust (m/s^2); give either ``hover_throttle`` h (c0 = 0, c1 = h/g)
+    or both ``c0`` and ``c1`` (fitted from logs: throttle against vertical acceleration)."""
+    hover_throttle: typing.Optional[float] = _opt(None, lo=0.0, hi=1.0, lo_open=True,
+                                                  hi_open=True, doc="throttle that hovers")
+    c0: typing.Optional[float] = _opt(None, lo=-1.0, hi=1.0, doc="throttle offset")
+    c1: typing.Optional[float] = _opt(None, lo=0.0, hi=1.0, lo_open=True,
+                                      doc="throttle per m/s^2 of thrust")
+
+    def coefficients(self, g: float) -> tuple[float, float]:
+        """(c0, c1) of the map (the hover form resolved with gravity g)."""
+        if self.hover_throttle is not None:
+            return 0.0, self.hover_throttle / g
+        return float(self.c0), float(self.c1)
+
+
+@dataclass(frozen=True)
 class OnboardConfig:
     """The onboard core (``firmware_host/tavn_onboard``): rates, timeouts, target filter,
     desired view and safe hover; generated into ``<prefix>_onboard_params.h``."""
@@ -185,6 +203,8 @@ class OnboardConfig:
     safe_thrust: typing.Optional[float] = _opt(None, lo=0.0, hi=1e3, lo_open=True,
                                               doc="safe-mode thrust (m/s^2, level attitude);"
                                                   " absent: model.g")
+    thrust_map: ThrustMapConfig = field(default_factory=lambda: ThrustMapConfig(
+        hover_throttle=0.5))
 
 
 @dataclass(frozen=True)
@@ -232,6 +252,7 @@ class Config:
 
 
 _NESTED = {"attitude": AttitudeGains}
+_NESTED_ONBOARD = {"thrust_map": ThrustMapConfig}
 _TOP = {"model": ModelConfig, "limits": LimitsConfig, "camera": CameraConfig,
         "tracker": TrackerConfig, "planner": PlannerConfig, "plant": PlantConfig,
         "sensors": SensorConfig, "observer": ObserverConfig, "onboard": OnboardConfig}
@@ -294,7 +315,8 @@ def _build(cls, data, path):
                 continue
             raise ConfigError(f"{p}: missing key")
         v = data[f.name]
-        sub = _NESTED.get(f.name) if cls is PlantConfig else _TOP.get(f.name) if cls is Config else None
+        sub = (_NESTED.get(f.name) if cls is PlantConfig else _TOP.get(f.name) if cls is Config
+               else _NESTED_ONBOARD.get(f.name) if cls is OnboardConfig else None)
         hint = hints[f.name]
         if sub is not None:
             out[f.name] = _build(sub, v, p)
@@ -361,6 +383,26 @@ def _validate_onboard(cfg: Config) -> None:
     if not cfg.limits.u_min[3] <= st <= cfg.limits.u_max[3]:
         raise ConfigError(f"onboard.safe_thrust = {st!r} is out of range; allowed "
                           f"[{cfg.limits.u_min[3]:g}, {cfg.limits.u_max[3]:g}] (limits, thrust)")
+    _validate_thrust_map(cfg)
+
+
+def _validate_thrust_map(cfg: Config) -> None:
+    tm, g = cfg.onboard.thrust_map, cfg.model.g
+    forms = (tm.hover_throttle is not None, tm.c0 is not None or tm.c1 is not None)
+    if forms[0] == forms[1]:
+        raise ConfigError("onboard.thrust_map: give either hover_throttle, or c0 and c1 "
+                          f"(got {dataclasses.asdict(tm)})")
+    if forms[1] and (tm.c0 is None or tm.c1 is None):
+        raise ConfigError(f"onboard.thrust_map.{'c1' if tm.c1 is None else 'c0'}: missing key "
+                          "(c0 and c1 go together)")
+    c0, c1 = tm.coefficients(g)
+    hover, low = c0 + c1 * g, c0 + c1 * cfg.limits.u_min[3]
+    if not 0.0 < hover < 1.0:
+        raise ConfigError(f"onboard.thrust_map: hover throttle c0 + c1·g = {hover:.4g} is out of "
+                          "range; allowed (0, 1)")
+    if low < 0.0:
+        raise ConfigError(f"onboard.thrust_map: throttle at the least thrust limits.u_min[3] = "
+                          f"{cfg.limits.u_min[3]:g} is c0 + c1·T = {low:.4g}; allowed >= 0")
 
 
 def from_dict(data: dict, source: str = "<dict>") -> Config:

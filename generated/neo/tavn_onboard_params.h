@@ -15,6 +15,9 @@
 #define TAVN_ONBOARD_G 9.81                     /* gravity: hover thrust of the references */
 #define TAVN_ONBOARD_ACCEL_STD 0.05             /* target filter, m/s^2/sqrt(Hz) */
 #define TAVN_ONBOARD_YAW_ACCEL_STD 0.01         /* target filter, rad/s^2/sqrt(Hz) */
+/* the runner's thrust map: throttle (0..1) = C0 + C1 * T, T in m/s^2 (onboard.thrust_map) */
+#define TAVN_ONBOARD_THRUST_C0 0.0
+#define TAVN_ONBOARD_THRUST_C1 0.04097859327217125
 
 /* default detection std (x, y, z in m, facing yaw in rad) and the rates' prior std */
 static const double tavn_onboard_meas_std[4] = { 0.1, 0.1, 0.05, 0.02 };

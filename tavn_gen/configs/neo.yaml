@@ -120,3 +120,8 @@ onboard:
   rate_prior_std: [1.0, 1.0, 1.0, 0.1]
   desired_view: [0.0, 0.0, 4.0]   # d_T^C (m) of the eq. 3 goal (a scenario may override it)
   # safe mode: level attitude at this thrust (m/s^2; absent = model.g)
+  # the runner's thrust map (SET_ATTITUDE_TARGET.thrust = c0 + c1·T): for the simulated
+  # NEO the throttle is the thrust fraction, T / T_max with T_max = 6 k_f ω_max² / m
+  # = 24.41 m/s², so it hovers at 9.81 / 24.41 = 0.402; fit c0, c1 for a real vehicle
+  thrust_map:
+    hover_throttle: 0.402
