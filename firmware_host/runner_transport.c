@@ -42,12 +42,13 @@ int runner_parse_addr(const char *text, struct sockaddr_in *out)
 int runner_udp_open(runner_transport *t, const struct sockaddr_in *bind_addr,
                     const struct sockaddr_in *peer)
 {
-    int fd;
+    int fd, rcvbuf = 1 << 20;   /* bursts of frames: room for ~4000 ODOMETRY frames */
     memset(t, 0, sizeof *t);
     t->fd = -1;
     fd = socket(AF_INET, SOCK_DGRAM, 0);
     if (fd < 0)
         return -1;
+    (void)setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &rcvbuf, sizeof rcvbuf);
     if (bind(fd, (const struct sockaddr *)bind_addr, sizeof *bind_addr) != 0
         || fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) | O_NONBLOCK) != 0) {
         int e = errno;

@@ -53,6 +53,7 @@ typedef struct {
     int method;
     double t_f, replan_hz;
     int lockstep, rt, rt_priority;
+    long plan_ticks;
     double duration;
     int arm, set_mode;
     double c0, c1;
@@ -61,6 +62,8 @@ typedef struct {
     int have_hover;
     const char *stats_json;
     int quiet;
+    double view[3], meas_std[4];
+    int have_view, have_meas_std;
 } options;
 
 static void usage(FILE *f)
@@ -94,6 +97,11 @@ static void usage(FILE *f)
 "  --method ovs|pbvs    OVS plan (default) or PBVS interpolation\n"
 "  --tf S               final time t_f of the manoeuvre in s (default 6.6)\n"
 "  --replan HZ          online re-planning rate (default %g; 0 = plan once)\n"
+"  --view X,Y,Z         desired view d_T^C (m, camera frame, Z > 0) of the goal (default:\n"
+"                       the config's onboard.desired_view)\n"
+"  --meas-std SX,SY,SZ,SYAW\n"
+"                       detection std (m, m, m, rad) for the target filter (default: the\n"
+"                       config's onboard.meas_std)\n"
 "  --rate HZ            control rate (default %g, the config's; the core's observer\n"
 "                       and tracker are built for that rate)\n"
 "  --hover-throttle H   thrust map: throttle = H / g * T (default: the config's\n"
@@ -104,6 +112,9 @@ static void usage(FILE *f)
 "clock and scheduling:\n"
 "  --lockstep           the runner's clock is the state messages' time stamp: one tick\n"
 "                       per state, planning inline (deterministic, for simulation)\n"
+"  --plan-ticks L       lockstep: a plan begun after the tick of its detection is handed\n"
+"                       over L ticks later (default 1, the host simulation's latency\n"
+"                       model; 0 = planned before that tick)\n"
 "  --rt                 SCHED_FIFO (control at --rt-priority, receive one below, planning\n"
 "                       ten below) and mlockall; exits with status 3 when not permitted\n"
 "  --rt-priority N      SCHED_FIFO priority of the control thread (default 80)\n"
@@ -144,6 +155,30 @@ static int arg_double(const char *name, const char *v, double lo, double hi, dou
     return 0;
 }
 
+/* a comma-separated list of exactly n numbers in [lo, hi] */
+static int arg_list(const char *name, const char *v, int n, double lo, double hi, double *out)
+{
+    int i;
+    const char *p = v;
+    if (v == NULL) {
+        fprintf(stderr, "tavn_runner: %s needs a value\n", name);
+        return -1;
+    }
+    for (i = 0; i < n; ++i) {
+        char *end;
+        errno = 0;
+        out[i] = strtod(p, &end);
+        if (errno || end == p || !isfinite(out[i]) || out[i] < lo || out[i] > hi
+            || (i < n - 1 ? *end != ',' : *end != '\0')) {
+            fprintf(stderr, "tavn_runner: %s = %s: expected %d comma-separated numbers in "
+                            "[%g, %g]\n", name, v, n, lo, hi);
+            return -1;
+        }
+        p = end + 1;
+    }
+    return 0;
+}
+
 static int arg_int(const char *name, const char *v, long lo, long hi, long *out)
 {
     char *end;
@@ -179,6 +214,7 @@ static int parse_options(int argc, char **argv, options *o)
     o->t_f = 6.6;
     o->replan_hz = TAVN_ONBOARD_REPLAN_HZ;
     o->rt_priority = 80;
+    o->plan_ticks = 1;
     for (i = 1; i < argc; ++i) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         int used = 1;       /* the option takes a value */
@@ -227,6 +263,16 @@ static int parse_options(int argc, char **argv, options *o)
             if (arg_double(a, v, 1e-3, TAVN_PLANNER_TF_MAX, &o->t_f)) return -1;
         } else if (!strcmp(a, "--replan")) {
             if (arg_double(a, v, 0.0, TAVN_ONBOARD_REPLAN_HZ_MAX, &o->replan_hz)) return -1;
+        } else if (!strcmp(a, "--view")) {
+            if (arg_list(a, v, 3, -1e3, 1e3, o->view)) return -1;
+            if (!(o->view[2] > 0.0)) {
+                fprintf(stderr, "tavn_runner: --view = %s: Z must be > 0 (in front of the camera)\n", v);
+                return -1;
+            }
+            o->have_view = 1;
+        } else if (!strcmp(a, "--meas-std")) {
+            if (arg_list(a, v, 4, 1e-9, 100.0, o->meas_std)) return -1;
+            o->have_meas_std = 1;
         } else if (!strcmp(a, "--hover-throttle")) {
             if (arg_double(a, v, 1e-3, 0.999, &o->hover_throttle)) return -1;
             o->have_hover = 1;
@@ -236,6 +282,9 @@ static int parse_options(int argc, char **argv, options *o)
         } else if (!strcmp(a, "--thrust-c1")) {
             if (arg_double(a, v, 1e-6, 1.0, &o->c1)) return -1;
             o->have_c1 = 1;
+        } else if (!strcmp(a, "--plan-ticks")) {
+            if (arg_int(a, v, 0, 1000, &l)) return -1;
+            o->plan_ticks = l;
         } else if (!strcmp(a, "--rt-priority")) {
             if (arg_int(a, v, 11, 99, &l)) return -1;
             o->rt_priority = (int)l;
@@ -306,6 +355,7 @@ typedef struct {
     pthread_cond_t plan_cond;
     tavn_onboard core;
     int solving;
+    long plan_due_tick;               /* lockstep: the tick of the pending plan_end */
     tavn_onboard_stats past;          /* counters of cores reset by a hold */
 
     /* control thread only */
@@ -351,6 +401,15 @@ static void add_stats(tavn_onboard_stats *acc, const tavn_onboard_stats *s)
     acc->tracker_errors += s->tracker_errors;
     acc->tracker_nonzero += s->tracker_nonzero;
     acc->goal_updates += s->goal_updates;
+}
+
+/* a fresh core with the options' view (start-up, and a hold on leaving offboard) */
+static int core_init(void)
+{
+    int s = tavn_onboard_init(&R.core);
+    if (s == TAVN_OK && R.opt.have_view)
+        s = tavn_onboard_set_view(&R.core, R.opt.view);
+    return s;
 }
 
 /* ------------------------------------------------------------------ output */
@@ -443,7 +502,7 @@ static void take_bytes(const uint8_t *buf, size_t n, double now)
 
 static void *receive_thread(void *arg)
 {
-    uint8_t buf[2048];
+    static uint8_t buf[65536];    /* the largest UDP datagram */
     (void)arg;
     while (!g_stop) {
         int r = runner_transport_wait(&R.tr, 100000000L), k;
@@ -505,7 +564,7 @@ static void etiquette(double t, const inputs_copy *c)
         tavn_onboard_stats s;
         tavn_onboard_stats_get(&R.core, &s);
         add_stats(&R.past, &s);
-        tavn_onboard_init(&R.core);
+        core_init();
         if (R.have_state)
             tavn_onboard_set_state(&R.core, R.t_state_last, R.x_last);
         R.mission_started = 0;
@@ -548,16 +607,29 @@ static void control_tick(double t, const inputs_copy *c, int plan_inline)
             R.have_state = 1;
         }
     }
+    if (plan_inline && R.solving && (long)R.ticks >= R.plan_due_tick) {
+        tavn_onboard_plan_end(&R.core);      /* lockstep hand-over, before this tick */
+        R.solving = 0;
+    }
     etiquette(t, c);
     if (c->det_new) {
         R.detections_in++;
-        if (tavn_onboard_detection(&R.core, c->t_det, c->p, c->q) != TAVN_OK)
+        if (tavn_onboard_detection_std(&R.core, c->t_det, c->p, c->q,
+                                       R.opt.have_meas_std ? R.opt.meas_std : NULL) != TAVN_OK)
             R.detections_rejected++;
     }
-    if (plan_inline)
+    if (plan_inline && R.opt.plan_ticks == 0)
         tavn_onboard_plan_step(&R.core, t);
     s = tavn_onboard_tick(&R.core, t, u);
     mode = tavn_onboard_mode(&R.core);
+    if (plan_inline && R.opt.plan_ticks > 0 && !R.solving) {
+        int due = 0;            /* the planning thread of the host model: after the tick */
+        if (tavn_onboard_plan_begin(&R.core, t, &due) == TAVN_OK && due) {
+            tavn_onboard_plan_solve(&R.core);
+            R.solving = 1;
+            R.plan_due_tick = (long)R.ticks + R.opt.plan_ticks;
+        }
+    }
     pthread_mutex_unlock(&R.core_lock);
     if (!plan_inline && c->det_new)
         pthread_cond_signal(&R.plan_cond);
@@ -656,7 +728,7 @@ static void run_wall(void)
 
 static void run_lockstep(void)
 {
-    uint8_t buf[2048];
+    static uint8_t buf[65536];    /* the largest UDP datagram */
     while (!g_stop) {
         int r = runner_transport_wait(&R.tr, 100000000L), k;
         if (r <= 0)
@@ -717,9 +789,10 @@ static void print_stats(FILE *f, double wall)
                "updates %d)\n",
             s.plans_accepted, s.plans_rejected, s.plans_fallback, s.plans_due, s.plans_solved,
             s.goal_updates);
-    fprintf(f, "  states %llu, detections %llu (%llu rejected by the core); missions started "
-               "%llu, holds on leaving offboard %llu\n",
-            (unsigned long long)R.states_in, (unsigned long long)R.detections_in,
+    fprintf(f, "  states %llu accepted, %llu used by ticks; detections %llu (%llu rejected by "
+               "the core); missions started %llu, holds on leaving offboard %llu\n",
+            (unsigned long long)R.in.state_count, (unsigned long long)R.states_in,
+            (unsigned long long)R.detections_in,
             (unsigned long long)R.detections_rejected, (unsigned long long)R.missions,
             (unsigned long long)R.holds);
     fprintf(f, "  time per mode:");
@@ -738,23 +811,27 @@ static void print_stats(FILE *f, double wall)
                    "\"tick_us_p99\": %.3f, \"tick_us_max\": %.3f, \"deadline_misses\": %llu, "
                    "\"wake_us_p99\": %.3f, \"frames_in\": %llu, \"frames_out\": %llu, "
                    "\"bytes_in\": %llu, \"garbage_bytes\": %llu, \"ignored\": %llu, "
-                   "\"clock_resyncs\": %llu, \"drops\": {",
+                   "\"clock_resyncs\": %llu, \"tick_status_nonzero\": %d, \"drops\": {",
                 R.opt.lockstep ? "lockstep" : "wall", R.t_now, wall, R.opt.rate_hz,
                 (unsigned long long)R.ticks, runner_hist_quantile(&R.tick_hist, 0.5),
                 runner_hist_quantile(&R.tick_hist, 0.99), R.tick_hist.max_us,
                 (unsigned long long)R.misses, runner_hist_quantile(&R.wake_hist, 0.99),
                 (unsigned long long)R.link.frames_ok, (unsigned long long)R.frames_out,
                 (unsigned long long)R.link.bytes, (unsigned long long)R.link.garbage_bytes,
-                (unsigned long long)R.in.ignored, (unsigned long long)R.in.resyncs);
+                (unsigned long long)R.in.ignored, (unsigned long long)R.in.resyncs,
+                R.tick_status_nonzero);
         for (i = 0; i < RUNNER_DROP_N; ++i)
             fprintf(j, "%s\"%s\": %llu", i ? ", " : "", runner_drop_name(i),
                     (unsigned long long)R.link.drops[i]);
         fprintf(j, "}, \"plans_made\": %d, \"plans_failed\": %d, \"plans_fallback\": %d, "
-                   "\"plans_due\": %d, \"states\": %llu, \"detections\": %llu, "
+                   "\"plans_due\": %d, \"states\": %llu, \"states_accepted\": %llu, "
+                   "\"heartbeats_accepted\": %llu, \"detections_accepted\": %llu, \"detections\": %llu, "
                    "\"detections_rejected\": %llu, \"missions\": %llu, \"holds\": %llu, "
                    "\"mode_s\": {",
                 s.plans_accepted, s.plans_rejected, s.plans_fallback, s.plans_due,
-                (unsigned long long)R.states_in, (unsigned long long)R.detections_in,
+                (unsigned long long)R.states_in, (unsigned long long)R.in.state_count,
+                (unsigned long long)R.in.hb_count, (unsigned long long)R.in.det_count,
+                (unsigned long long)R.detections_in,
                 (unsigned long long)R.detections_rejected, (unsigned long long)R.missions,
                 (unsigned long long)R.holds);
         for (i = 0; i < TAVN_ONBOARD_NMODES; ++i)
@@ -815,8 +892,9 @@ int main(int argc, char **argv)
             return 2;
         }
     }
-    if ((r = tavn_onboard_init(&R.core)) != TAVN_OK) {
-        fprintf(stderr, "tavn_runner: tavn_onboard_init: %s\n", tavn_onboard_status_string(r));
+    if ((r = core_init()) != TAVN_OK) {
+        fprintf(stderr, "tavn_runner: tavn_onboard_init / set_view: %s\n",
+                tavn_onboard_status_string(r));
         return 1;
     }
     R.in.sysid = (uint8_t)R.opt.sysid;
