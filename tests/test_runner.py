@@ -167,3 +167,162 @@ def test_100k_bad_frames_no_crash_and_every_frame_out_is_valid(runner_exe, cfg, 
     assert 0.99 * n_states <= st["states_accepted"] <= n_states + counts["bitflip"], (st, counts)
     assert st["heartbeats_accepted"] >= 0.99 * counts["heartbeat"]
     assert "garbage" in out and "tick time median" in out
+
+
+# ------------------------------------------------------------------ helpers for the flights
+def is_safe(m, c01, safe_thrust):
+    """The level safe command: identity roll/pitch, no yaw rate, the safe hover throttle."""
+    c0, c1 = c01
+    u = sil.command_from_attitude_target(m, c0, c1)
+    return (abs(u[0]) < 1e-6 and abs(u[1]) < 1e-6 and m.body_yaw_rate == 0.0
+            and abs(m.thrust - (c0 + c1 * safe_thrust)) < 1e-6)
+
+
+def commands(got):
+    return [(t, m) for t, m in got if m.get_type() == "SET_ATTITUDE_TARGET"]
+
+
+def test_state_loss_gives_the_safe_command_within_the_timeout_then_recovers(runner_exe, cfg, c01):
+    timeout = cfg.onboard.state_timeout
+    safe_thrust = cfg.model.g if cfg.onboard.safe_thrust is None else cfg.onboard.safe_thrust
+    phases = {}
+    with sil.RunnerProcess(runner_exe) as rp:
+        ap = sil.Autopilot(rp.sock, rp.addr)
+        t_base = time.monotonic()
+
+        def state(k, now, x):
+            msgs = [ap.heartbeat(True, True)] if k % 10 == 0 else []
+            if x is not None:
+                msgs.append(ap.odometry(time.monotonic() - t_base + 100.0, x))
+            if msgs:
+                ap.send(*msgs)
+
+        def drifting(k, now):      # 0.5 m/s east of the hold point: the tracker tilts back
+            x = hover_state(p=(1.0 + 0.5 * now, 2.0, 5.0))
+            x[6] = 0.5
+            state(k, now, x)
+
+        got = run_for(ap, 1.0, drifting)
+        phases["lost"] = time.monotonic() - t_base
+        got += [(t + 1.0, m) for t, m in run_for(ap, 0.6, lambda k, now: state(k, now, None))]
+        phases["back"] = time.monotonic() - t_base
+        got += [(t + 1.6, m) for t, m in
+                run_for(ap, 0.8, lambda k, now: state(k, now, hover_state(p=(3.0, 2.0, 5.0))))]
+        rc, out, st = rp.stop()
+    assert rc == 0, out
+    check_output([m for _, m in got], cfg, c01)
+    cmd = commands(got)
+    before = [m for t, m in cmd if 0.5 < t < phases["lost"]]
+    assert before and not any(is_safe(m, c01, safe_thrust) for m in before)
+    slack = 3 * 0.01 + 0.05                     # three ticks and the scheduling of a busy machine
+    lost = [(t, m) for t, m in cmd if phases["lost"] < t < phases["back"]]
+    first_safe = next(t for t, m in lost if is_safe(m, c01, safe_thrust))
+    assert first_safe - phases["lost"] <= timeout + slack
+    assert all(is_safe(m, c01, safe_thrust) for t, m in lost if t > phases["lost"] + timeout + slack)
+    after = [(t, m) for t, m in cmd if t > phases["back"]]
+    first_back = next(t for t, m in after if not is_safe(m, c01, safe_thrust))
+    assert first_back - phases["back"] <= slack
+    assert not any(is_safe(m, c01, safe_thrust) for t, m in after if t > phases["back"] + slack)
+    assert 0.6 - timeout - slack <= st["mode_s"]["safe"] <= 0.6 + slack
+    assert st["final_mode"] == "hold_start"
+
+
+def _camera_detection(cam, x, P, facing):
+    """p_T^C and q_C_T of a tag at P facing ``facing`` (OpenCV marker frame: z out of the
+    face, y up), written here from the camera pose (not the core's inverse)."""
+    from tavn_gen.rotations import R_to_quat
+    R_IC, t_IC = cam.camera_pose(np.asarray(x, float))
+    c, s = math.cos(facing), math.sin(facing)
+    R_IT = np.array([[-s, 0.0, c], [c, 0.0, s], [0.0, 1.0, 0.0]])
+    return R_IC.T @ (np.asarray(P) - t_IC), R_to_quat(R_IC.T @ R_IT)
+
+
+START = np.array([8.0, -12.0, 14.0, 0.0, 0.0, 1.918, 0.0, 0.0, 0.0])
+TAG = np.array([5.948112675780602, 5.908813041766038, 7.971919426697325])
+FACING = 1.57 - math.pi
+
+
+def _fly_modes(runner_exe, cfg, schedule, args=()):
+    """Hover at START with the tag in view; HEARTBEAT (offboard, armed) per phase of
+    ``schedule`` [(seconds, offboard, armed)]; (frames out, statistics)."""
+    from tavn_gen.camera import Camera
+    from tavn_gen.rotations import quat_to_R
+    cam = Camera.from_config(cfg)
+    p_c, q_c = _camera_detection(cam, START, TAG, FACING)
+    got = []
+    with sil.RunnerProcess(runner_exe, list(args)) as rp:
+        ap = sil.Autopilot(rp.sock, rp.addr)
+        t_base = time.monotonic()
+        for seconds, offboard, armed in schedule:
+            def send(k, now, offboard=offboard, armed=armed):
+                t_ap = time.monotonic() - t_base + 100.0
+                msgs = [ap.heartbeat(offboard, armed)] if k % 10 == 0 else []
+                if k % 10 == 5:
+                    msgs.append(ap.landing_target(t_ap, cam, p_c, quat_to_R(q_c)))
+                msgs.append(ap.odometry(t_ap, START))
+                ap.send(*msgs)
+            got += run_for(ap, seconds, send)
+        rc, out, st = rp.stop()
+    assert rc == 0, out
+    return [m for _, m in got], st, out
+
+
+def test_no_mission_unless_offboard_and_armed(runner_exe, cfg, c01):
+    msgs, st, _ = _fly_modes(runner_exe, cfg, [(1.5, False, True)])   # armed, position mode
+    check_output(msgs, cfg, c01)                 # and no COMMAND_LONG: it never arms or switches
+    assert st["missions"] == 0 and st["plans_due"] == 0 and st["mode_s"]["mission"] == 0
+    assert st["detections_accepted"] >= 10 and st["final_mode"] == "hold_start"
+    msgs, st, _ = _fly_modes(runner_exe, cfg, [(1.5, True, False)])   # offboard, disarmed
+    assert st["missions"] == 0 and st["plans_due"] == 0
+
+
+def test_mission_in_offboard_and_hold_when_it_leaves(runner_exe, cfg, c01):
+    msgs, st, out = _fly_modes(runner_exe, cfg, [(0.5, False, True), (1.5, True, True),
+                                                 (0.5, False, True)])
+    check_output(msgs, cfg, c01)
+    assert st["missions"] == 1 and st["plans_made"] >= 1, out
+    assert st["mode_s"]["mission"] >= 1.0
+    assert st["holds"] == 1 and st["final_mode"] == "hold_start"
+
+
+def test_arm_and_mode_requests_only_when_asked(runner_exe, cfg):
+    msgs, _, _ = _fly_modes(runner_exe, cfg, [(2.5, False, False)], ["--arm", "--set-mode"])
+    longs = [m for m in msgs if m.get_type() == "COMMAND_LONG"]
+    mav = sil.mavlink_dialect()
+    kinds = {m.command for m in longs}
+    assert kinds == {mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_SET_MODE}
+    assert all(m.target_system == 1 and m.target_component == 1 for m in longs)
+    mode = [m for m in longs if m.command == mav.MAV_CMD_DO_SET_MODE]
+    assert all(m.param2 == 6 for m in mode)              # PX4 main mode offboard
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_gives_a_clean_exit_with_statistics(runner_exe, sig):
+    with sil.RunnerProcess(runner_exe) as rp:
+        ap = sil.Autopilot(rp.sock, rp.addr)
+        run_for(ap, 0.5, lambda k, now: ap.send(ap.heartbeat(), ap.odometry(100 + now,
+                                                                             hover_state())))
+        rc, out, st = rp.stop(sig)
+    assert rc == 0
+    for text in ("tick time median", "p99", "max", "deadline misses", "frames in",
+                 "frames out", "dropped: crc", "plans: made", "failed", "fallen back",
+                 "time per mode: waiting"):
+        assert text in out, (text, out)
+    assert 30 <= st["ticks"] <= 80 and st["states_accepted"] >= 30
+    assert st["frames_out"] >= st["ticks"]              # a command per tick (+ heartbeats)
+    assert math.isclose(sum(st["mode_s"].values()), st["ticks"] / st["rate_hz"], rel_tol=1e-6)
+
+
+def test_help_documents_every_option(runner_exe):
+    import re
+    import subprocess
+    src = (sil.firmware_dir() / "tavn_runner.c").read_text()
+    parse = src[src.index("static int parse_options"):src.index("/* ---", src.index("static int parse_options"))]
+    options = set(re.findall(r'"(--[a-z0-9-]+)"', parse))
+    assert len(options) >= 20
+    text = subprocess.run([str(runner_exe), "--help"], capture_output=True, text=True,
+                          check=True).stdout
+    missing = [o for o in sorted(options) if o not in text]
+    assert not missing, missing
+    bad = subprocess.run([str(runner_exe), "--tf", "nan"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--tf" in bad.stderr
