@@ -365,7 +365,8 @@ typedef struct {
     uint64_t missions, holds, mission_rejects, detections_in, detections_rejected;
     uint64_t states_in, ticks, misses, frames_out;
     double mode_time[TAVN_ONBOARD_NMODES];
-    int tick_status_nonzero;
+    int tick_status_nonzero;         /* tick statuses other than OK and NO_STATE */
+    int ticks_no_state;
     double next_hb, next_cmd;
     int arm_tries, mode_tries;
     runner_hist tick_hist, wake_hist;
@@ -633,7 +634,9 @@ static void control_tick(double t, const inputs_copy *c, int plan_inline)
     pthread_mutex_unlock(&R.core_lock);
     if (!plan_inline && c->det_new)
         pthread_cond_signal(&R.plan_cond);
-    if (s != TAVN_OK)
+    if (s == TAVN_ONBOARD_NO_STATE)
+        R.ticks_no_state++;          /* nothing to control yet: the safe command */
+    else if (s != TAVN_OK)
         R.tick_status_nonzero++;
     if (mode >= 0 && mode < TAVN_ONBOARD_NMODES)
         R.mode_time[mode] += R.period;
@@ -766,10 +769,10 @@ static void print_stats(FILE *f, double wall)
     fprintf(f, "tavn_runner statistics (%s clock, %.3f s runner time, %.3f s wall)\n",
             R.opt.lockstep ? "lockstep" : "wall", R.t_now, wall);
     fprintf(f, "  ticks %llu at %g Hz: tick time median %.1f us, p99 %.1f us, max %.1f us; "
-               "deadline misses %llu\n",
+               "deadline misses %llu; tick status not ok %d (and %d before any state)\n",
             (unsigned long long)R.ticks, R.opt.rate_hz, runner_hist_quantile(&R.tick_hist, 0.5),
             runner_hist_quantile(&R.tick_hist, 0.99), R.tick_hist.max_us,
-            (unsigned long long)R.misses);
+            (unsigned long long)R.misses, R.tick_status_nonzero, R.ticks_no_state);
     if (!R.opt.lockstep)
         fprintf(f, "  wake-up latency median %.1f us, p99 %.1f us, max %.1f us\n",
                 runner_hist_quantile(&R.wake_hist, 0.5), runner_hist_quantile(&R.wake_hist, 0.99),
@@ -811,7 +814,8 @@ static void print_stats(FILE *f, double wall)
                    "\"tick_us_p99\": %.3f, \"tick_us_max\": %.3f, \"deadline_misses\": %llu, "
                    "\"wake_us_p99\": %.3f, \"frames_in\": %llu, \"frames_out\": %llu, "
                    "\"bytes_in\": %llu, \"garbage_bytes\": %llu, \"ignored\": %llu, "
-                   "\"clock_resyncs\": %llu, \"tick_status_nonzero\": %d, \"drops\": {",
+                   "\"clock_resyncs\": %llu, \"tick_status_nonzero\": %d, \"ticks_no_state\": %d, "
+                   "\"drops\": {",
                 R.opt.lockstep ? "lockstep" : "wall", R.t_now, wall, R.opt.rate_hz,
                 (unsigned long long)R.ticks, runner_hist_quantile(&R.tick_hist, 0.5),
                 runner_hist_quantile(&R.tick_hist, 0.99), R.tick_hist.max_us,
@@ -819,7 +823,7 @@ static void print_stats(FILE *f, double wall)
                 (unsigned long long)R.link.frames_ok, (unsigned long long)R.frames_out,
                 (unsigned long long)R.link.bytes, (unsigned long long)R.link.garbage_bytes,
                 (unsigned long long)R.in.ignored, (unsigned long long)R.in.resyncs,
-                R.tick_status_nonzero);
+                R.tick_status_nonzero, R.ticks_no_state);
         for (i = 0; i < RUNNER_DROP_N; ++i)
             fprintf(j, "%s\"%s\": %llu", i ? ", " : "", runner_drop_name(i),
                     (unsigned long long)R.link.drops[i]);

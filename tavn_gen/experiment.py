@@ -92,18 +92,25 @@ def json_safe(obj):
 _W: dict = {}
 
 
-def _init_worker(cfg: Config, scenario, lib: str) -> None:
-    """Per process: load the library once (tracker and observer)."""
+def _init_worker(cfg: Config, scenario, lib: str, runner_exe=None) -> None:
+    """Per process: load the library once (tracker and observer); ``runner_exe``: fly
+    through tavn_runner in lockstep instead (:func:`tavn_gen.sil.fly_process`)."""
     _W["cfg"], _W["scenario"] = cfg, scenario
     _W["tracker"], _W["observer"] = load_controllers(cfg, lib)
+    _W["runner_exe"] = runner_exe
 
 
 def _fly_one(method: str, t_f: float, seed: int, keep_series: bool,
              replan_hz: float = 0.0, plan_latency=None) -> dict:
     cfg, sc = _W["cfg"], _W["scenario"]
     try:
-        r = fly(cfg, sc, method, t_f, seed=seed, tracker=_W["tracker"], replan_hz=replan_hz,
-                plan_latency=plan_latency)
+        if _W.get("runner_exe"):
+            from .sil import fly_process
+            r = fly_process(cfg, sc, method, t_f, seed=seed, replan_hz=replan_hz,
+                            exe=_W["runner_exe"], lockstep=True, plan_latency=plan_latency)
+        else:
+            r = fly(cfg, sc, method, t_f, seed=seed, tracker=_W["tracker"], replan_hz=replan_hz,
+                    plan_latency=plan_latency)
     except Exception as e:  # noqa: BLE001 - re-raised with the flight named
         raise ExperimentError(f"{method} t_f = {t_f} seed {seed} re-plan {replan_hz:g} Hz: "
                               f"{e}") from None
@@ -159,13 +166,15 @@ def default_jobs() -> int:
 def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = None,
                    jobs: int | None = None, seed: int = 0, lib=None, methods=METHODS,
                    progress: bool = True, series_t_f=None, replan_values=(0.0,),
-                   plan_latency=None) -> dict:
+                   plan_latency=None, runner: str = "inprocess") -> dict:
     """Fly every (method, t_f, trial) and aggregate; see the module docstring for the dict.
 
     ``series_t_f``: the t_f values whose first trial keeps its time series for the figures
     (default: all).  ``replan_values``: re-plan rates in Hz (0 = plan once, the paper),
     each flown with the same seeds.  ``plan_latency``: the flights' planning latency
-    model (:func:`tavn_gen.flight.fly`; default one control period).
+    model (:func:`tavn_gen.flight.fly`; default one control period).  ``runner``:
+    ``"inprocess"`` (the core through ctypes) or ``"process"`` (every flight through
+    tavn_runner over loopback MAVLink in lockstep, :mod:`tavn_gen.sil`).
     """
     hz_values = tuple(dict.fromkeys(check_replan_hz(h) for h in replan_values))
     check_plan_latency(plan_latency, cfg.observer.dt)
@@ -181,8 +190,15 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"method {m!r}: allowed {', '.join(METHODS)}")
+    if runner not in ("inprocess", "process"):
+        raise ValueError(f"runner = {runner!r}: allowed inprocess, process")
     so = str(library_path(cfg, lib))                  # build once, before the workers start
     load_controllers(cfg, so)                         # and fail here, not in every worker
+    exe = None
+    if runner == "process":
+        from .sil import plan_ticks_for, runner_for
+        plan_ticks_for(plan_latency, cfg.observer.dt)
+        exe = str(runner_for(cfg))
     keep = set(t_fs if series_t_f is None else (float(t) for t in series_t_f))
     tasks = [(m, tf, seed + i, i == 0 and tf in keep, hz, plan_latency)
              for hz in hz_values for tf in t_fs for i in range(trials) for m in methods]
@@ -190,13 +206,13 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
     t0 = time.perf_counter()
     flights = []
     if jobs == 1:
-        _init_worker(cfg, scenario, so)
+        _init_worker(cfg, scenario, so, exe)
         for task in tasks:
             flights.append(_fly_one(*task))
             bar.update(note=f"({task[0]} t_f {task[1]:g}{_hz_note(task[4])})")
     else:
         with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), initializer=_init_worker,
-                                 initargs=(cfg, scenario, so)) as pool:
+                                 initargs=(cfg, scenario, so, exe)) as pool:
             futs = [pool.submit(_fly_one, *task) for task in tasks]
             try:
                 for f in as_completed(futs):
@@ -211,6 +227,7 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
     res = aggregate(cfg, scenario, flights, t_fs, methods, trials, jobs, seed, so, wall,
                     hz_values)
     res["plan_latency"] = ("one control period" if plan_latency is None else plan_latency)
+    res["runner"] = runner
     return res
 
 

@@ -291,12 +291,13 @@ class ProcessOnboard:
 
     def __init__(self, cfg: Config, exe, method: str, t_f: float, replan_hz: float = 0.0,
                  autopilot: str = "px4", desired_view=None, meas_std=None,
-                 answer_timeout: float = 20.0, lockstep: bool = True):
+                 answer_timeout: float = 20.0, lockstep: bool = True, plan_ticks: int = 1):
         from .camera import Camera
         self.cfg, self.camera = cfg, Camera.from_config(cfg)
         self.c0, self.c1 = thrust_coefficients(cfg)
         self.lockstep = bool(lockstep)
-        args = (["--lockstep", "--plan-ticks", "1"] if self.lockstep else []) + ["--method", method, "--tf", repr(float(t_f)), "--replan", repr(float(replan_hz)),
+        args = (["--lockstep", "--plan-ticks", str(int(plan_ticks))] if self.lockstep else []) + [
+            "--method", method, "--tf", repr(float(t_f)), "--replan", repr(float(replan_hz)),
                  "--autopilot", autopilot]
         if desired_view is not None:
             args += ["--view", ",".join(repr(float(v)) for v in desired_view)]
@@ -386,9 +387,19 @@ class ProcessOnboard:
 
 
 # ---------------------------------------------------------------- a host flight
+def plan_ticks_for(plan_latency, dt: float) -> int:
+    """The runner's ``--plan-ticks`` for the host's latency model (None: one tick)."""
+    from .flight import ConfigError, check_plan_latency
+    lat = check_plan_latency(plan_latency, dt)
+    if lat == "measured":
+        raise ConfigError("plan_latency = 'measured' is not deterministic and has no lockstep "
+                          "equivalent in tavn_runner; give seconds (rounded up to ticks)")
+    return 0 if lat == 0.0 else max(1, math.ceil(lat / dt - 1e-9))
+
+
 def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
                 replan_hz: float = 0.0, lockstep: bool = True, exe=None,
-                autopilot: str = "px4"):
+                autopilot: str = "px4", plan_latency=None):
     """One flight of :func:`tavn_gen.flight.fly` with the onboard half in ``tavn_runner``.
 
     The host half is the same as in-process, draw for draw: the plant, sensors, gusts and
@@ -415,8 +426,9 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     if not (isinstance(t_f, (int, float)) and math.isfinite(t_f) and t_f > 0):
         raise FlightError(f"t_f = {t_f!r}: must be a finite number of seconds > 0")
     replan_hz = check_replan_hz(replan_hz)
-    exe = Path(exe) if exe is not None else runner_for(cfg)
     dt = cfg.observer.dt
+    plan_ticks = plan_ticks_for(plan_latency, dt)
+    exe = Path(exe) if exe is not None else runner_for(cfg)
     wall0 = time.perf_counter()
     ss = np.random.SeedSequence([int(seed), 0x7A5])
     rng_det, rng_sens, rng_wind, rng_force = (np.random.default_rng(s) for s in ss.spawn(4))
@@ -453,7 +465,8 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     cam_pi = cam.pixel_of_view(scenario.desired_view)
     onb = ProcessOnboard(cfg, exe, method, t_f, replan_hz, autopilot=autopilot,
                          desired_view=scenario.desired_view,
-                         meas_std=detection_std(cfg, scenario), lockstep=lockstep)
+                         meas_std=detection_std(cfg, scenario), lockstep=lockstep,
+                         plan_ticks=plan_ticks)
     k = 0
     with onb:
         try:
@@ -510,11 +523,12 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     metrics = compute_metrics(cfg, T, XT, U, PT if moving else target_true, t_f, x_goal,
                               statuses=np.zeros(n_ticks, int), solve_us=US,
                               x_goal_true=x_goal_true, p_i=cam_pi)
+    solves = int(st.get("plans_made", 0)) + int(st.get("plans_failed", 0))
     metrics.update(tracker_failures=int(st.get("tick_status_nonzero", 0)),
-                   runner=st, mask_errors=onb.mask_errors,
-                   n_replans=int(st.get("plans_made", 0)) + int(st.get("plans_failed", 0)) - 1,
-                   replan_failed=int(st.get("plans_failed", 0)),
-                   replan_not_visible=sum(not r["detected"] for r in replans))
+                   runner=st, mask_errors=onb.mask_errors, qp_iter_max=-1,  # not on the wire
+                   n_replans=max(0, solves - 1), replan_failed=int(st.get("plans_failed", 0)),
+                   replan_not_visible=sum(not r["detected"] for r in replans),
+                   replan_solve_ms_median=math.nan, replan_solve_ms_max=math.nan)
     nan9 = np.full((n_ticks, 9), math.nan)
     plan_info = {"solver": "tavn_runner", "success": int(st.get("plans_fallback", 0)) == 0,
                  "solve_time_s": math.nan, "fallback": int(st.get("plans_fallback", 0))}

@@ -18,6 +18,9 @@ def add_arguments(p) -> None:
                    help="modelled planning latency: a plan is handed to the control loop this "
                         "long after its detection, rounded up to whole ticks (default: one "
                         "control period; 0 = idealised, planned before the tick)")
+    p.add_argument("--runner", choices=("inprocess", "process"), default="inprocess",
+                   help="inprocess: the onboard core through ctypes (default); process: every "
+                        "flight through tavn_runner on loopback UDP in lockstep (MAVLink)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>)")
     p.add_argument("--replan", type=float, nargs="+", default=None, metavar="HZ",
@@ -41,7 +44,8 @@ def run(args) -> int:
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
                          seed=args.seed, lib=args.lib, progress=not args.quiet,
-                         replan_values=hz, plan_latency=args.plan_latency)
+                         replan_values=hz, plan_latency=args.plan_latency,
+                         runner=args.runner)
     print(f"Experiment {sc.name}: {len(res['runs'])} runs × {res['trials']} trial(s) on "
           f"{res['jobs']} worker(s) in {res['wall_s']:.1f} s\n")
     if not sc.moving:     # the paper's tables (a moving target is not the paper's setup)

@@ -24,6 +24,13 @@ def add_arguments(p) -> None:
                    help="modelled planning latency: a plan is handed to the control loop this "
                         "long after its detection, rounded up to whole ticks (default: one "
                         "control period; 0 = idealised, planned before the tick)")
+    p.add_argument("--runner", choices=("inprocess", "process"), default="inprocess",
+                   help="inprocess: the onboard core through ctypes (default); process: "
+                        "tavn_runner started on loopback UDP, the plant plays the autopilot "
+                        "over MAVLink (pymavlink)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="with --runner process: the runner's clock is the state messages' "
+                        "time stamp (deterministic, faster than real time); default: wall clock")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>, "
                         "built when missing or stale)")
@@ -44,8 +51,19 @@ def run(args) -> int:
     replan = check_replan_hz(args.replan)        # ConfigError: exit 2 before any work
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
-    res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
-              replan_hz=replan, plan_latency=args.plan_latency)
+    if args.runner == "process":
+        from ..flight import ConfigError
+        from ..sil import fly_process
+        if args.log or args.lib:
+            raise ConfigError("--log and --lib are not available with --runner process")
+        res = fly_process(cfg, sc, args.method, args.tf, seed=args.seed, replan_hz=replan,
+                          lockstep=args.lockstep, plan_latency=args.plan_latency)
+    elif args.lockstep:
+        from ..flight import ConfigError
+        raise ConfigError("--lockstep applies to --runner process only")
+    else:
+        res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
+                  replan_hz=replan, plan_latency=args.plan_latency)
     m = res.metrics
     print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
@@ -70,6 +88,13 @@ def run(args) -> int:
               f"median, {m['replan_solve_ms_max']:.2f} ms max")
     print(f"  tracker: {m['tracker_failures']} failure ticks; step {m['step_us_median']:.0f} µs median, "
           f"{m['step_us_p99']:.0f} µs p99; statuses {res.status_counts}")
+    if "runner" in m:
+        r = m["runner"]
+        drops = ", ".join(f"{k} {v}" for k, v in r["drops"].items() if v) or "none"
+        print(f"  tavn_runner ({r['clock']} clock): {r['ticks']} ticks, tick {r['tick_us_median']:.0f} µs "
+              f"median, {r['tick_us_p99']:.0f} µs p99, {r['deadline_misses']} deadline misses; "
+              f"frames in {r['frames_in']}, out {r['frames_out']}; dropped: {drops}; plans made "
+              f"{r['plans_made']}, failed {r['plans_failed']}, fallen back {r['plans_fallback']}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         from ..experiment import json_safe
