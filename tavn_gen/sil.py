@@ -130,8 +130,9 @@ class RunnerProcess:
 
     A context manager: the process is always terminated (then killed) on exit."""
 
-    def __init__(self, exe, args=(), start_timeout: float = 10.0):
+    def __init__(self, exe, args=(), start_timeout: float = 10.0, prefix=()):
         self.exe, self.args, self.start_timeout = Path(exe), list(args), start_timeout
+        self.prefix = list(prefix)          # e.g. an emulator: ["qemu-aarch64", "-L", ...]
         self.proc = None
         self.sock = None
         self.addr = None
@@ -146,7 +147,7 @@ class RunnerProcess:
         port = self.sock.getsockname()[1]
         fd, self.stats_path = tempfile.mkstemp(prefix="tavn_runner_stats_", suffix=".json")
         os.close(fd)
-        cmd = [str(self.exe), "--udp", "127.0.0.1:0", "--peer", f"127.0.0.1:{port}",
+        cmd = [*self.prefix, str(self.exe), "--udp", "127.0.0.1:0", "--peer", f"127.0.0.1:{port}",
                "--stats-json", self.stats_path, *self.args]
         try:
             self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -291,7 +292,8 @@ class ProcessOnboard:
 
     def __init__(self, cfg: Config, exe, method: str, t_f: float, replan_hz: float = 0.0,
                  autopilot: str = "px4", desired_view=None, meas_std=None,
-                 answer_timeout: float = 20.0, lockstep: bool = True, plan_ticks: int = 1):
+                 answer_timeout: float = 20.0, lockstep: bool = True, plan_ticks: int = 1,
+                 prefix=()):
         from .camera import Camera
         self.cfg, self.camera = cfg, Camera.from_config(cfg)
         self.c0, self.c1 = thrust_coefficients(cfg)
@@ -304,7 +306,7 @@ class ProcessOnboard:
         if meas_std is not None:
             args += ["--meas-std", ",".join(repr(float(v)) for v in meas_std)]
         self.mask = MASK_PX4 if autopilot == "px4" else MASK_ARDUPILOT
-        self.proc = RunnerProcess(exe, args)
+        self.proc = RunnerProcess(exe, args, prefix=prefix)
         self.answer_timeout = answer_timeout
         self.pending: list = []
         self.state = None
@@ -399,7 +401,7 @@ def plan_ticks_for(plan_latency, dt: float) -> int:
 
 def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
                 replan_hz: float = 0.0, lockstep: bool = True, exe=None,
-                autopilot: str = "px4", plan_latency=None):
+                autopilot: str = "px4", plan_latency=None, prefix=()):
     """One flight of :func:`tavn_gen.flight.fly` with the onboard half in ``tavn_runner``.
 
     The host half is the same as in-process, draw for draw: the plant, sensors, gusts and
@@ -412,7 +414,8 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     the plan itself; ``x_goal`` is the eq. 3 goal of the last detection the runner got.
     The detection std goes to the runner once (``--meas-std``, the scenario's
     ``detection_std``): a rendered-camera flight's range-dependent std is not carried.
-    ``lockstep=False`` flies in real time (the runner on its own clock)."""
+    ``lockstep=False`` flies in real time (the runner on its own clock).  ``prefix``: a
+    command the runner is started under (an emulator for a cross-built runner)."""
     from .camera import Camera
     from .detection import camera_detect, camera_frame_detection, detect, detected_target
     from .detection import detection_std
@@ -466,7 +469,7 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     onb = ProcessOnboard(cfg, exe, method, t_f, replan_hz, autopilot=autopilot,
                          desired_view=scenario.desired_view,
                          meas_std=detection_std(cfg, scenario), lockstep=lockstep,
-                         plan_ticks=plan_ticks)
+                         plan_ticks=plan_ticks, prefix=prefix)
     k = 0
     with onb:
         try:

@@ -41,3 +41,12 @@ def lib(neo_build):
     """The default build loaded (binding.Library)."""
     from tavn_gen import binding
     return binding.Library(neo_build)
+
+
+@pytest.fixture(scope="session")
+def runner_exe(neo_build, tmp_path_factory):
+    """tavn_runner built warning-free (-Werror) against the session's generated folder."""
+    from tavn_gen import sil
+    out = tmp_path_factory.getbasetemp() / "tavn_runner_build"
+    return sil.build_runner(neo_build, out,
+                            cflags="-std=c99 -O2 -fno-math-errno -Wall -Wextra -Wpedantic -Werror")

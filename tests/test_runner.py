@@ -16,14 +16,8 @@ from tavn_gen.rotations import quat_to_euler
 pytestmark = [pytest.mark.compiler,
               pytest.mark.skipif(shutil.which("make") is None, reason="needs make")]
 
-STRICT = "-std=c99 -O2 -fno-math-errno -Wall -Wextra -Wpedantic -Werror"
 
 
-@pytest.fixture(scope="session")
-def runner_exe(neo_build, tmp_path_factory):
-    """tavn_runner built warning-free (-Werror) against the session's generated folder."""
-    out = tmp_path_factory.getbasetemp() / "tavn_runner_build"
-    return sil.build_runner(neo_build, out, cflags=STRICT)
 
 
 @pytest.fixture
