@@ -293,7 +293,7 @@ class ProcessOnboard:
     def __init__(self, cfg: Config, exe, method: str, t_f: float, replan_hz: float = 0.0,
                  autopilot: str = "px4", desired_view=None, meas_std=None,
                  answer_timeout: float = 20.0, lockstep: bool = True, plan_ticks: int = 1,
-                 prefix=()):
+                 prefix=(), runner_args=()):
         from .camera import Camera
         self.cfg, self.camera = cfg, Camera.from_config(cfg)
         self.c0, self.c1 = thrust_coefficients(cfg)
@@ -306,7 +306,7 @@ class ProcessOnboard:
         if meas_std is not None:
             args += ["--meas-std", ",".join(repr(float(v)) for v in meas_std)]
         self.mask = MASK_PX4 if autopilot == "px4" else MASK_ARDUPILOT
-        self.proc = RunnerProcess(exe, args, prefix=prefix)
+        self.proc = RunnerProcess(exe, args + list(runner_args), prefix=prefix)
         self.answer_timeout = answer_timeout
         self.pending: list = []
         self.state = None
@@ -401,7 +401,7 @@ def plan_ticks_for(plan_latency, dt: float) -> int:
 
 def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
                 replan_hz: float = 0.0, lockstep: bool = True, exe=None,
-                autopilot: str = "px4", plan_latency=None, prefix=()):
+                autopilot: str = "px4", plan_latency=None, prefix=(), runner_args=()):
     """One flight of :func:`tavn_gen.flight.fly` with the onboard half in ``tavn_runner``.
 
     The host half is the same as in-process, draw for draw: the plant, sensors, gusts and
@@ -415,7 +415,8 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     The detection std goes to the runner once (``--meas-std``, the scenario's
     ``detection_std``): a rendered-camera flight's range-dependent std is not carried.
     ``lockstep=False`` flies in real time (the runner on its own clock).  ``prefix``: a
-    command the runner is started under (an emulator for a cross-built runner)."""
+    command the runner is started under (an emulator for a cross-built runner);
+    ``runner_args``: more tavn_runner options (e.g. ``["--rt"]``)."""
     from .camera import Camera
     from .detection import camera_detect, camera_frame_detection, detect, detected_target
     from .detection import detection_std
@@ -469,7 +470,7 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     onb = ProcessOnboard(cfg, exe, method, t_f, replan_hz, autopilot=autopilot,
                          desired_view=scenario.desired_view,
                          meas_std=detection_std(cfg, scenario), lockstep=lockstep,
-                         plan_ticks=plan_ticks, prefix=prefix)
+                         plan_ticks=plan_ticks, prefix=prefix, runner_args=runner_args)
     k = 0
     with onb:
         try:

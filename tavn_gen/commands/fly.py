@@ -31,6 +31,9 @@ def add_arguments(p) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="with --runner process: the runner's clock is the state messages' "
                         "time stamp (deterministic, faster than real time); default: wall clock")
+    p.add_argument("--rt", action="store_true",
+                   help="with --runner process (wall clock): start tavn_runner with --rt "
+                        "(SCHED_FIFO and mlockall; it exits when that is not permitted)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>, "
                         "built when missing or stale)")
@@ -57,10 +60,11 @@ def run(args) -> int:
         if args.log or args.lib:
             raise ConfigError("--log and --lib are not available with --runner process")
         res = fly_process(cfg, sc, args.method, args.tf, seed=args.seed, replan_hz=replan,
-                          lockstep=args.lockstep, plan_latency=args.plan_latency)
-    elif args.lockstep:
+                          lockstep=args.lockstep, plan_latency=args.plan_latency,
+                          runner_args=["--rt"] if args.rt else [])
+    elif args.lockstep or args.rt:
         from ..flight import ConfigError
-        raise ConfigError("--lockstep applies to --runner process only")
+        raise ConfigError("--lockstep and --rt apply to --runner process only")
     else:
         res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
                   replan_hz=replan, plan_latency=args.plan_latency)
