@@ -4,6 +4,7 @@
 #   make -C firmware_host GEN=DIR stack                    -> worst stack per entry point
 #                                                             (GCC >= 10: -fcallgraph-info=su)
 #   make -C firmware_host GEN=DIR sizes                    -> code size (size) of the objects
+#   make -C firmware_host GEN=DIR runner                   -> build/tavn_runner (runner.mk)
 # The generated folder's prefix (its *_manifest.json) is substituted for tavn_/TAVN_,
 # as `tavn-gen build` does when it copies the core into the folder's own library.
 GEN    ?= ../generated/neo
@@ -30,7 +31,7 @@ GEN_OBJS = $(patsubst $(GEN)/%.c,$(OUT)/gen/%.o,$(GEN_SRCS))
 
 .PHONY: all stack sizes clean
 
-all: $(OUT)/lib$(P)_onboard.a
+all: $(OUT)/lib$(P)_onboard.a $(OUT)/tavn_runner
 
 $(OUT) $(OUT)/gen:
 	mkdir -p $@
@@ -71,3 +72,5 @@ sizes: $(CORE_O) $(GEN_OBJS)
 
 clean:
 	rm -rf $(OUT)
+
+include runner.mk
