@@ -1,4 +1,4 @@
-"""Pinhole camera on the body (DESIGN §3), NumPy: projection and re-projection error.
+"""Pinhole camera on the body (docs/design.md §3), NumPy: projection and re-projection error.
 
 P_C = R_BCᵀ (R_IBᵀ (P_I − p) − p_CB);  pixel = (fx X/Z + cx, fy Y/Z + cy).
 """

@@ -1,4 +1,4 @@
-"""Code generation: config → standalone C99 folder (DESIGN §7).
+"""Code generation: config → standalone C99 folder (docs/design.md §7).
 
 A fixed pipeline: export the per-stage CasADi functions with ``casadi.CodeGenerator``,
 copy the plain C numerics of ``templates/c`` with the configured prefix substituted,

@@ -16,7 +16,7 @@ compiled library once (tracker + observer) and reuses it for all its flights.
                ...extras (n_behind, final_pos_err_true, qp_iter_max, plan_time_s,
                flight_wall_s),
                "per_trial": [{"seed", <the same fields>}, ...]}, ...],
-     "paper": {t_f: {...}}}                     # the paper's figures (DESIGN §6)
+     "paper": {t_f: {...}}}                     # the paper's figures (docs/design.md §6)
 
 Fields are means over trials (NaN-aware); ``tracker_failures`` is the mean count of
 failure ticks per flight.
@@ -45,7 +45,7 @@ from .binding import Planner
 from .flight import METHODS, check_replan_hz, fly, library_path, load_controllers
 from .metrics import EXTRA_FIELDS, RESULT_FIELDS, mean_over_trials
 
-# The paper's numbers (tables I and II, DESIGN §6), keyed by t_f.
+# The paper's numbers (tables I and II, docs/design.md §6), keyed by t_f.
 PAPER = {
     10.2: dict(s_nom=2.01, ovs_avg_px=32.5, pbvs_avg_px=89.2, ovs_max_px=55.05, pbvs_max_px=145.36,
                ovs_rms_thrust=10.8, pbvs_rms_thrust=10.56, ovs_rms_roll_deg=0.15,

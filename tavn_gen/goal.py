@@ -1,4 +1,4 @@
-"""Goal pose from a target detection (paper eq. 3, corrected as in DESIGN §3).
+"""Goal pose from a target detection (paper eq. 3, corrected as in docs/design.md §3).
 
 The printed eq. 3.a has a sign and a term out of place.  Derivation: the camera on
 the vehicle in state x sees the target at p_T^C, so in the world

@@ -37,7 +37,7 @@ __all__ = ["MAV_CONTROL_RW", "AttitudeFit", "DragFit", "Identification", "ModelP
            "identify", "fit_first_order", "fit_drag", "simulate_velocity",
            "replace_model_block", "IdentificationError"]
 
-#: mav_control_rw ``nonlinear_mpc_neo11.yaml`` values (DESIGN §2), for comparison.
+#: mav_control_rw ``nonlinear_mpc_neo11.yaml`` values (docs/design.md §2), for comparison.
 MAV_CONTROL_RW = {"tau_roll": 0.257, "k_roll": 0.75, "tau_pitch": 0.259, "k_pitch": 0.78,
                   "drag_kd": 0.01}
 

@@ -1,4 +1,4 @@
-"""Flight metrics of DESIGN §6 (the numbers the paper's tables are made of).
+"""Flight metrics of docs/design.md §6 (the numbers the paper's tables are made of).
 
 Definitions (all over the control ticks of one flight, true state, true target):
 

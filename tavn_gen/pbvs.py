@@ -1,4 +1,4 @@
-"""PBVS baseline (paper section V, DESIGN §4): poses linearly interpolated start → goal.
+"""PBVS baseline (paper section V, docs/design.md §4): poses linearly interpolated start → goal.
 
 N+1 poses, linear in position and yaw (the goal yaw unwrapped next to the start yaw,
 so the turn is the short way), level (roll = pitch = 0); the velocity reference is the

@@ -1,4 +1,4 @@
-"""OVS global planner (paper eq. 4, DESIGN §4): a multiple-shooting NLP solved by IPOPT.
+"""OVS global planner (paper eq. 4, docs/design.md §4): a multiple-shooting NLP solved by IPOPT.
 
     min  Σ_{k=0}^{N−1} ½(x_k−x_N)ᵀQ(x_k−x_N) + ½(u_k−u_ref)ᵀR(u_k−u_ref) + ½ e(x_k)ᵀH e(x_k)
     s.t. x_{k+1} = RK4(x_k, u_k, f_ext, t_f/N)   (tavn_gen.model.rk4_expr, planner substeps)

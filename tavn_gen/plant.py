@@ -1,6 +1,6 @@
 """Reference plant: a multirotor simulator more detailed than the controller model.
 
-What it models (DESIGN §5, after RotorS ``neo11.xacro`` and its motor plugin, and the
+What it models (docs/design.md §5, after RotorS ``neo11.xacro`` and its motor plugin, and the
 mav_control_rw PID attitude controller):
 
 * rigid body: mass ``m``, inertia ``J = diag(Jx, Jy, Jz)``, gravity ``(0, 0, -g)``;
@@ -191,7 +191,7 @@ class Plant:
         return np.array(self._integ)
 
     def state(self) -> np.ndarray:
-        """True 9-state [p, φ, θ, ψ, v] in DESIGN §1 conventions (yaw in (−π, π])."""
+        """True 9-state [p, φ, θ, ψ, v] in docs/design.md §1 conventions (yaw in (−π, π])."""
         qw, qx, qy, qz = self._q
         r20 = 2.0 * (qx * qz - qw * qy)
         r21 = 2.0 * (qy * qz + qw * qx)

@@ -1,6 +1,6 @@
 """Independent NumPy reference of the controller model (never evaluated through CasADi).
 
-Written from the equations of DESIGN §2–§3, with its own rotation code path
+Written from the equations of docs/design.md §2–§3, with its own rotation code path
 (:mod:`tavn_gen.rotations`) so that the regression tests compare two derivations.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Rotation helpers (NumPy): ZYX Euler angles, quaternions (w, x, y, z), yaw wrapping.
 
-Convention (DESIGN §1): R = Rz(yaw) @ Ry(pitch) @ Rx(roll) maps body (FLU) to world (ENU).
+Convention (docs/design.md §1): R = Rz(yaw) @ Ry(pitch) @ Rx(roll) maps body (FLU) to world (ENU).
 """
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ sweeps.  Validation follows :mod:`tavn_gen.config`: a missing or unknown key, a
 wrong type or a value out of range raises :class:`~tavn_gen.config.ConfigError`
 naming the key path, the value and the allowed range.
 
-The built-in ``paper-sim`` (``tavn_gen/scenarios/paper-sim.yaml``) is DESIGN §6.
+The built-in ``paper-sim`` (``tavn_gen/scenarios/paper-sim.yaml``) is docs/design.md §6.
 
 Moving targets (beyond the paper): ``target.velocity`` (m/s, world) and
 ``target.yaw_rate`` (rad/s), both default 0, move the tag at constant velocity from
@@ -166,7 +166,7 @@ class Scenario:
         return x_goal, self.target_world
 
     def nominal_speed(self, x_goal, t_f: float) -> float:
-        """s_nom = L1 distance between start and goal positions / t_f (DESIGN §4)."""
+        """s_nom = L1 distance between start and goal positions / t_f (docs/design.md §4)."""
         if not (math.isfinite(t_f) and t_f > 0):
             raise ConfigError(f"t_f = {t_f!r} is out of range; allowed (0, inf)")
         dp = np.abs(np.asarray(x_goal, float)[:3] - self.x0[:3]).sum()

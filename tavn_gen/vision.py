@@ -3,7 +3,7 @@
 The paper's "black-box" detector gives the target position p_T^C and orientation in
 the camera frame.  Here it is a real one: the tag (AprilTag 36h11, a black square of
 ``size`` metres on a white wall patch) is rendered into the VI-Sensor image by the
-exact homography of the pinhole camera (DESIGN §3), with sensor noise, then detected
+exact homography of the pinhole camera (docs/design.md §3), with sensor noise, then detected
 with ``cv2.aruco.ArucoDetector`` (sub-pixel corners) and located with
 ``cv2.solvePnP(..., SOLVEPNP_IPPE_SQUARE)``.  A tag clipped by the image border, too
 small, or behind the camera gives no detection (``None``).

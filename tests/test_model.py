@@ -156,7 +156,7 @@ def test_residual_jacobian_central_differences(cfg, rng):
 
 
 def test_drag_is_rotated_back(cfg):
-    """At yaw 90°, a body-frame drag along -x_B must act along -y_I (DESIGN §2 note)."""
+    """At yaw 90°, a body-frame drag along -x_B must act along -y_I (docs/design.md §2 note)."""
     x = np.array([0, 0, 0, 0, 0, np.pi / 2, 0, 3.0, 0])
     u = np.array([0, 0, 0, cfg.model.g])
     acc = reference.dynamics(cfg, x, u, np.zeros(3))[6:]

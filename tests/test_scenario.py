@@ -37,7 +37,7 @@ def test_paper_sim_goal_is_exact(cfg):
     s = load_scenario("paper-sim")
     xg, P = s.goal(cfg)
     assert np.allclose(xg, [6, 2, 9.4, 0, 0, 1.57, 0, 0, 0], rtol=0, atol=1e-12)
-    # the paper's rounded tag centre (DESIGN §6)
+    # the paper's rounded tag centre (docs/design.md §6)
     assert np.allclose(P, [5.948, 5.909, 7.972], atol=5e-4)
     # round trip: from the goal the tag is at d_T^C in the camera frame
     cam = Camera.from_config(cfg)
@@ -46,7 +46,7 @@ def test_paper_sim_goal_is_exact(cfg):
 
 
 def test_start_view_matches_paper(cfg):
-    """DESIGN §6: at the start the tag is about 103 px from the principal point, in view."""
+    """docs/design.md §6: at the start the tag is about 103 px from the principal point, in view."""
     s = load_scenario("paper-sim")
     cam = Camera.from_config(cfg)
     assert cam.in_image(s.x0, s.target_world)

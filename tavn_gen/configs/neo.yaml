@@ -1,5 +1,5 @@
 # tavn-gen vehicle config: Asctec/RotorS NEO11 hexacopter with a VI-Sensor camera.
-# Units: SI, angles in radians (camera pitch in the comment only). Frames: DESIGN.md §1.
+# Units: SI, angles in radians (camera pitch in the comment only). Frames: docs/design.md §1.
 name: neo
 prefix: tavn
 
@@ -63,7 +63,7 @@ planner:
   qp_max_iter: 50
   tol: 1.0e-8
 
-# Reference plant (DESIGN §5, RotorS neo11.xacro and mav_control_rw attitude PID).
+# Reference plant (docs/design.md §5, RotorS neo11.xacro and mav_control_rw attitude PID).
 plant:
   mass: 3.42
   inertia: [0.060887, 0.0687913, 0.148916]

@@ -4,7 +4,7 @@
 # constant velocity from t = 0, as on a slowly driving vehicle.  Fly it with
 # `tavn-gen fly --scenario moving-target --replan 2`, or compare plan-once with
 # re-planning: `tavn-gen experiment moving-target --replan 2 5`.
-# Units: SI, angles in radians. Frames: DESIGN §1 (world ENU, z up).
+# Units: SI, angles in radians. Frames: docs/design.md §1 (world ENU, z up).
 name: moving-target
 
 start: [8.0, -12.0, 14.0, 0.0, 0.0, 1.918, 0.0, 0.0, 0.0]

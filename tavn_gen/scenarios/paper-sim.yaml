@@ -1,5 +1,5 @@
-# paper-sim: the simulation experiment of the paper (section V, DESIGN §6).
-# Units: SI, angles in radians. Frames: DESIGN §1 (world ENU, z up).
+# paper-sim: the simulation experiment of the paper (section V, docs/design.md §6).
+# Units: SI, angles in radians. Frames: docs/design.md §1 (world ENU, z up).
 name: paper-sim
 
 # x0 = [px, py, pz, roll, pitch, yaw, vx, vy, vz]
@@ -19,7 +19,7 @@ desired_view: [0.0, 0.0, 4.0]
 
 # The paper's w in R^4: white noise on the detected goal's x, y, z (m) and yaw (rad),
 # one draw per trial. 5 cm / 0.02 rad: a 1 m tag detected from 8-17 m with subpixel
-# corner refinement (DESIGN §9: ~4 cm at 8 m).
+# corner refinement (docs/design.md §9: ~4 cm at 8 m).
 detection_noise:
   position_std: [0.05, 0.05, 0.05]
   yaw_std: 0.02
