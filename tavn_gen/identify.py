@@ -753,7 +753,19 @@ def identify_log(log, g: float = 9.81, *, t_from: float | None = None,
                  h: float | None = None) -> LogIdentification:
     """Fit τ, k (roll, pitch), K_D, the thrust map and the yaw-rate response to a
     :class:`tavn_gen.logs.VehicleLog`, on its automatically found excited windows inside
-    [``t_from``, ``t_to``] (log time, s).  ``mass`` (kg) is needed for thrust in N."""
+    [``t_from``, ``t_to``] (log time, s).  ``mass`` (kg) is needed for thrust in N.
+    Errors (:class:`tavn_gen.logs.LogError`) of a truncated log say so."""
+    from .logs import LogError
+    try:
+        return _identify_log(log, g, t_from, t_to, mass, h)
+    except LogError as e:
+        cut = [n for n in log.notes if "truncated" in n]
+        if cut:
+            raise LogError(f"{e}; {cut[0]}") from None
+        raise
+
+
+def _identify_log(log, g, t_from, t_to, mass, h) -> LogIdentification:
     from .logs import LogError
     src = log.source
     if log.thrust_unit == "newton" and not (mass and mass > 0):

@@ -209,8 +209,10 @@ def read_ulog(path) -> VehicleLog:
     if not ulog.data_list:
         raise LogError(f"{src}: the ULog has no logged data (empty or truncated before the "
                        "data section)")
-    if getattr(ulog, "file_corruption", False):
-        notes.append("the ULog is truncated or corrupt at its end; used the data before it")
+    cut = _ulog_cut_at(path)
+    if cut is not None or getattr(ulog, "file_corruption", False):
+        where = f"ends inside a message at byte {cut}" if cut is not None else "is corrupt"
+        notes.append(f"the ULog is truncated ({where}): used the data before it")
     att = _ulog_topic(ulog, "vehicle_attitude", src)
     sp = _ulog_topic(ulog, "vehicle_attitude_setpoint", src)
     lp = _ulog_topic(ulog, "vehicle_local_position", src)
@@ -274,6 +276,19 @@ def read_ulog(path) -> VehicleLog:
                            "vehicle_attitude_setpoint.thrust_body[2] or .thrust)")
     cmd = np.column_stack([cmd_e[:, 0], cmd_e[:, 1], yaw_rate, thrust])
     return VehicleLog(src, "ulog", t_cmd, cmd, t_state, euler, vel, acc, "throttle", notes)
+
+
+def _ulog_cut_at(path):
+    """Offset of the incomplete last message when the file does not end on a message
+    boundary (a log cut off by a crash or a copy), else None."""
+    data = Path(path).read_bytes()
+    pos, n = 16, len(data)
+    while pos + 3 <= n:
+        size = data[pos] | (data[pos + 1] << 8)
+        if pos + 3 + size > n:
+            return pos
+        pos += 3 + size
+    return None if pos == n else pos
 
 
 def _derivative(t, y):

@@ -212,6 +212,20 @@ def test_bad_logs_one_line_exit_2(make, words, logs, neo, tmp_path):
     assert r.returncode == 2 and len(lines) == 1 and words[0] in lines[0], r.stderr
 
 
+def test_ulog_truncated_in_the_data(logs, neo, tmp_path):
+    """A ULog cut inside a message: the complete part is used and the table says so; cut
+    before the pitch steps, the error names the missing excitation and the truncation."""
+    data = logs["ulog"].read_bytes()
+    f = tmp_path / "cut.ulg"
+    f.write_bytes(data[:len(data) // 2 + 11])          # 10 bytes into a message
+    r = identify_log(read_log(f), neo.model.g)
+    assert "the ULog is truncated (ends inside a message at byte" in r.table()
+    assert r.roll.tau == pytest.approx(neo.model.tau_roll, rel=0.01)
+    f.write_bytes(data[:len(data) // 7 + 1])
+    with pytest.raises(LogError, match=r"no pitch excitation .*; the ULog is truncated"):
+        identify_log(read_log(f), neo.model.g)
+
+
 def test_bag_thrust_needs_a_mass(logs, neo):
     with pytest.raises(LogError, match="thrust is in N: give the vehicle mass"):
         identify_log(read_log(logs["ros2"]), neo.model.g)
