@@ -143,7 +143,7 @@ def test_codegen_hash_ignores_host_only_blocks(cfg):
         assert c.codegen_hash() != cfg.codegen_hash(), path
 
 
-@pytest.mark.parametrize("cmd", [["fly"], ["identify"]])
+@pytest.mark.parametrize("cmd", [["fly"], ["identify"], ["experiment"]])
 def test_cli_fly_identify_need_a_plant(tmp_path, cmd):
     f = tmp_path / "noplant.yaml"
     f.write_text(yaml.safe_dump(_without("plant", "sensors")))

@@ -33,6 +33,8 @@ def run(args) -> int:
     from ..scenario import load_scenario
     hz = [0.0] + [check_replan_hz(h) for h in (args.replan or [])]   # ConfigError: exit 2
     cfg = load_config(args.config)
+    cfg.require("plant", "`tavn-gen experiment`")
+    cfg.require("sensors", "`tavn-gen experiment`")
     sc = load_scenario(args.scenario)
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
