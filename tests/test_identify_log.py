@@ -164,7 +164,11 @@ def test_cli_identify_log_writes_config_and_figures(logs, tmp_path, neo):
     old = default_dict()
     assert {k: v for k, v in new.items() if k != "model"} == \
         {k: v for k, v in old.items() if k != "model"}
-    assert "c0 = " in out.read_text() and "c1 = " in out.read_text()
+    # the thrust map, as a commented onboard.thrust_map block to paste
+    snippet = out.read_text().split("# onboard:\n")[1]
+    tmap = yaml.safe_load(snippet.replace("# ", ""))["thrust_map"]
+    assert tmap["c0"] == pytest.approx(logsynth.C0, abs=0.003)
+    assert tmap["c1"] == pytest.approx(logsynth.C1, rel=0.01)
     for axis in ("roll", "pitch", "yaw", "drag", "thrust"):
         assert (tmp_path / "fig" / f"identify_{axis}.png").stat().st_size > 10_000
 

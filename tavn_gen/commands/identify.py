@@ -75,10 +75,18 @@ def _run_log(args, cfg) -> int:
     if args.write:
         text = replace_model_block(_source_text(cfg), res.model_values())
         tm = res.thrust
-        text += (f"\n# Thrust map identified from {Path(log.source).name} by tavn-gen identify: "
-                 f"command = c0 + c1*T\n# (T mass-normalised thrust, m/s^2; command "
-                 f"{'throttle 0..1' if tm.unit == 'throttle' else 'in m/s^2'}): c0 = {tm.c0:.6g}, "
-                 f"c1 = {tm.c1:.6g}, hover {tm.hover:.6g}, delay {tm.delay:.3f} s.\n")
+        src = Path(log.source).name
+        if tm.unit == "throttle":
+            text += (f"\n# Thrust map identified from {src} by `tavn-gen identify --log`:\n"
+                     f"# throttle = c0 + c1*T (T mass-normalised, m/s^2; hover throttle "
+                     f"{tm.hover:.4f}, {tm.mode} fit, thrust delay {tm.delay:.3f} s).\n"
+                     f"# For the onboard runner:\n# onboard:\n#   thrust_map: "
+                     f"{{c0: {tm.c0:.6g}, c1: {tm.c1:.6g}}}\n")
+        else:
+            text += (f"\n# Thrust identified from {src} by `tavn-gen identify --log`: the "
+                     f"commanded thrust (m/s^2{', N / mass' if tm.unit == 'newton' else ''}) = "
+                     f"{tm.c0:.6g} + {tm.c1:.6g}*T measured (hover {tm.hover:.4g} m/s^2, "
+                     f"delay {tm.delay:.3f} s).\n")
         Path(args.write).write_text(text)
         stderr_progress(f"identify: wrote {args.write} (model: section replaced, thrust map "
                         "as a comment at the end)")
