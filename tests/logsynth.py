@@ -147,6 +147,9 @@ _ULOG_TOPICS = {
                                "float vz;float ax;float ay;float az;", "<Q9f"),
     "vehicle_thrust_setpoint": ("uint64_t timestamp;float[3] xyz;", "<Q3f"),
 }
+#: PX4 before v1.10: Euler setpoint fields and a scalar thrust (NED/FRD angles)
+_ULOG_LEGACY_SETPOINT = ("uint64_t timestamp;float roll_body;float pitch_body;float yaw_body;"
+                         "float yaw_sp_move_rate;float thrust;", "<Q5f")
 _ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _FLU_FRD = np.diag([1.0, -1.0, -1.0])
 
@@ -162,23 +165,32 @@ def _ned_quat(roll, pitch, yaw):
     return w, x, y, z
 
 
-def write_ulog(path, fl, topics=None):
-    """ULog v1: header, flag bits, formats, subscriptions, data (µs timestamps)."""
+def write_ulog(path, fl, topics=None, legacy=False):
+    """ULog v1: header, flag bits, formats, subscriptions, data (µs timestamps).
+    ``legacy``: the old attitude setpoint (Euler fields, scalar thrust), no
+    vehicle_thrust_setpoint."""
     topics = list(topics or _ULOG_TOPICS)
+    formats = dict(_ULOG_TOPICS)
+    if legacy:
+        formats["vehicle_attitude_setpoint"] = _ULOG_LEGACY_SETPOINT
+        topics = [t for t in topics if t != "vehicle_thrust_setpoint"]
     out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0))
     out += _msg("B", bytes(8) + bytes(8) + struct.pack("<3Q", 0, 0, 0))
     out += _msg("I", bytes([len("char[9] sys_name")]) + b"char[9] sys_name" + b"tavn-test")
     for name in topics:
-        out += _msg("F", f"{name}:{_ULOG_TOPICS[name][0]}".encode())
+        out += _msg("F", f"{name}:{formats[name][0]}".encode())
     for i, name in enumerate(topics):
         out += _msg("A", struct.pack("<BH", 0, i) + name.encode())
     u, x, acc = fl["u"], fl["x"], fl["acc"]
     for k, t in enumerate(fl["t"]):
         ts = int(round(t * 1e6)) + 1000
         for i, name in enumerate(topics):
-            fmt = _ULOG_TOPICS[name][1]
+            fmt = formats[name][1]
             if name == "vehicle_attitude":
                 vals = (ts, *_ned_quat(*x[k, 3:6]))
+            elif name == "vehicle_attitude_setpoint" and legacy:
+                thr = C0 + C1 * u[k, 3]
+                vals = (ts, u[k, 0], -u[k, 1], math.pi / 2 - x[k, 5], -u[k, 2], thr)
             elif name == "vehicle_attitude_setpoint":
                 thr = C0 + C1 * u[k, 3]
                 vals = (ts, *_ned_quat(u[k, 0], u[k, 1], x[k, 5]), 0.0, 0.0, -thr, -u[k, 2])

@@ -133,6 +133,24 @@ def test_plant_logs_recover_the_plant(kind, logs, neo):
         assert r.windows[axis]
 
 
+@pytest.mark.parametrize("legacy", [False, True])
+def test_ulog_thrust_and_setpoint_fallbacks(legacy, plant_flight, neo, tmp_path):
+    """Without vehicle_thrust_setpoint the throttle comes from the attitude setpoint's
+    thrust_body[2]; an old-style setpoint (roll_body/pitch_body/yaw_body in NED/FRD and a
+    scalar thrust) gives the same fits."""
+    topics = ["vehicle_attitude", "vehicle_attitude_setpoint", "vehicle_local_position"]
+    f = logsynth.write_ulog(tmp_path / "old.ulg", plant_flight, topics=topics, legacy=legacy)
+    log = read_log(f)
+    want = "vehicle_attitude_setpoint." + ("thrust" if legacy else "thrust_body[2]")
+    assert f"throttle: {want}" in log.notes
+    r = identify_log(log, neo.model.g)
+    assert r.roll.tau == pytest.approx(neo.model.tau_roll, rel=0.01)
+    assert r.pitch.k == pytest.approx(neo.model.k_pitch, rel=0.005)
+    assert r.thrust.hover == pytest.approx(logsynth.C0 + logsynth.C1 * neo.model.g, rel=0.001)
+    gain, lag = _yaw_loop(neo)
+    assert r.yaw.gain == pytest.approx(gain, rel=0.02)
+
+
 def test_from_to_limit_the_windows(logs, neo):
     """--from/--to: every window inside the limits (roll steps 2-16 s, pitch 16-30 s, yaw
     rate 30-40 s: cut off, so not fitted); without the pitch steps, a clear error."""
