@@ -17,6 +17,12 @@ reference plant and fit those parameters:
 Anything with the :class:`tavn_gen.plant.Plant` flight API (``reset``, ``step``,
 ``state``) can be identified; :class:`ModelPlant` is the controller model itself,
 used to prove the estimator recovers known parameters.
+
+From a flight log (:func:`identify_log`, logs read by :mod:`tavn_gen.logs`): the same
+attitude and drag fits on the excited windows the log contains (found by
+:func:`excited_windows`), plus the thrust map from the thrust command to the measured
+mass-normalised thrust (:func:`fit_thrust_map`) and the yaw-rate response, which the
+model leaves out (ψ̇ = ψ̇_cmd; :func:`fit_yaw_rate`).
 """
 from __future__ import annotations
 
@@ -35,7 +41,8 @@ from .plant import Plant, Sensors
 
 __all__ = ["MAV_CONTROL_RW", "AttitudeFit", "DragFit", "Identification", "ModelPlant",
            "identify", "fit_first_order", "fit_drag", "simulate_velocity",
-           "replace_model_block", "IdentificationError"]
+           "replace_model_block", "IdentificationError", "identify_log", "LogIdentification",
+           "ThrustMapFit", "YawRateFit", "excited_windows", "fit_thrust_map", "fit_yaw_rate"]
 
 #: mav_control_rw ``nonlinear_mpc_neo11.yaml`` values (docs/design.md §2), for comparison.
 MAV_CONTROL_RW = {"tau_roll": 0.257, "k_roll": 0.75, "tau_pitch": 0.259, "k_pitch": 0.78,
@@ -596,7 +603,6 @@ def excited_windows(u, h: float, threshold: float, span: float = EXCITE_SPAN,
     from numpy.lib.stride_tricks import sliding_window_view
     win = sliding_window_view(u, w)
     rng = win.max(axis=1) - win.min(axis=1)             # range of u[i .. i+w-1]
-    hot = np.zeros(n, bool)
     idx = np.flatnonzero(rng > threshold)
     if idx.size == 0:
         return []

@@ -332,7 +332,7 @@ def _pick_topic(reader, msgtype, given, option, source):
 
 def read_bag(path, cmd_topic: str | None = None, odom_topic: str | None = None) -> VehicleLog:
     """ROS 1 bag or rosbag2 (sqlite3/mcap) through rosbags: RollPitchYawrateThrust + Odometry."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.highlevel import AnyReader
     p = Path(path)
     src = str(p)
     if p.is_file() and p.stat().st_size == 0:
@@ -352,7 +352,7 @@ def read_bag(path, cmd_topic: str | None = None, odom_topic: str | None = None) 
             reader.typestore.register(get_types_from_msg(MAV_MSGS_RPYT, RPYT_TYPE))
         ct = _pick_topic(reader, RPYT_TYPE, cmd_topic, "--cmd-topic", src)
         ot = _pick_topic(reader, ODOM_TYPE, odom_topic, "--odom-topic", src)
-        tc, cmd, ts, q, pv, bv = [], [], [], [], [], []
+        tc, cmd, ts, q, bv = [], [], [], [], []
         conns = [c for c in reader.connections if c.topic in (ct, ot)]
         try:
             for conn, stamp, raw in reader.messages(connections=conns):
