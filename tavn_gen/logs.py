@@ -209,8 +209,10 @@ def read_ulog(path) -> VehicleLog:
     if not ulog.data_list:
         raise LogError(f"{src}: the ULog has no logged data (empty or truncated before the "
                        "data section)")
-    if getattr(ulog, "file_corruption", False):
-        notes.append("the ULog is truncated or corrupt at its end; used the data before it")
+    cut = _ulog_cut_at(path)
+    if cut is not None or getattr(ulog, "file_corruption", False):
+        where = f"ends inside a message at byte {cut}" if cut is not None else "is corrupt"
+        notes.append(f"the ULog is truncated ({where}): used the data before it")
     att = _ulog_topic(ulog, "vehicle_attitude", src)
     sp = _ulog_topic(ulog, "vehicle_attitude_setpoint", src)
     lp = _ulog_topic(ulog, "vehicle_local_position", src)
@@ -276,6 +278,19 @@ def read_ulog(path) -> VehicleLog:
     return VehicleLog(src, "ulog", t_cmd, cmd, t_state, euler, vel, acc, "throttle", notes)
 
 
+def _ulog_cut_at(path):
+    """Offset of the incomplete last message when the file does not end on a message
+    boundary (a log cut off by a crash or a copy), else None."""
+    data = Path(path).read_bytes()
+    pos, n = 16, len(data)
+    while pos + 3 <= n:
+        size = data[pos] | (data[pos + 1] << 8)
+        if pos + 3 + size > n:
+            return pos
+        pos += 3 + size
+    return None if pos == n else pos
+
+
 def _derivative(t, y):
     if len(t) < 3:
         return np.zeros_like(y)
@@ -317,7 +332,7 @@ def _pick_topic(reader, msgtype, given, option, source):
 
 def read_bag(path, cmd_topic: str | None = None, odom_topic: str | None = None) -> VehicleLog:
     """ROS 1 bag or rosbag2 (sqlite3/mcap) through rosbags: RollPitchYawrateThrust + Odometry."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.highlevel import AnyReader
     p = Path(path)
     src = str(p)
     if p.is_file() and p.stat().st_size == 0:
@@ -337,7 +352,7 @@ def read_bag(path, cmd_topic: str | None = None, odom_topic: str | None = None) 
             reader.typestore.register(get_types_from_msg(MAV_MSGS_RPYT, RPYT_TYPE))
         ct = _pick_topic(reader, RPYT_TYPE, cmd_topic, "--cmd-topic", src)
         ot = _pick_topic(reader, ODOM_TYPE, odom_topic, "--odom-topic", src)
-        tc, cmd, ts, q, pv, bv = [], [], [], [], [], []
+        tc, cmd, ts, q, bv = [], [], [], [], []
         conns = [c for c in reader.connections if c.topic in (ct, ot)]
         try:
             for conn, stamp, raw in reader.messages(connections=conns):

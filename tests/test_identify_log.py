@@ -133,6 +133,24 @@ def test_plant_logs_recover_the_plant(kind, logs, neo):
         assert r.windows[axis]
 
 
+@pytest.mark.parametrize("legacy", [False, True])
+def test_ulog_thrust_and_setpoint_fallbacks(legacy, plant_flight, neo, tmp_path):
+    """Without vehicle_thrust_setpoint the throttle comes from the attitude setpoint's
+    thrust_body[2]; an old-style setpoint (roll_body/pitch_body/yaw_body in NED/FRD and a
+    scalar thrust) gives the same fits."""
+    topics = ["vehicle_attitude", "vehicle_attitude_setpoint", "vehicle_local_position"]
+    f = logsynth.write_ulog(tmp_path / "old.ulg", plant_flight, topics=topics, legacy=legacy)
+    log = read_log(f)
+    want = "vehicle_attitude_setpoint." + ("thrust" if legacy else "thrust_body[2]")
+    assert f"throttle: {want}" in log.notes
+    r = identify_log(log, neo.model.g)
+    assert r.roll.tau == pytest.approx(neo.model.tau_roll, rel=0.01)
+    assert r.pitch.k == pytest.approx(neo.model.k_pitch, rel=0.005)
+    assert r.thrust.hover == pytest.approx(logsynth.C0 + logsynth.C1 * neo.model.g, rel=0.001)
+    gain, lag = _yaw_loop(neo)
+    assert r.yaw.gain == pytest.approx(gain, rel=0.02)
+
+
 def test_from_to_limit_the_windows(logs, neo):
     """--from/--to: every window inside the limits (roll steps 2-16 s, pitch 16-30 s, yaw
     rate 30-40 s: cut off, so not fitted); without the pitch steps, a clear error."""
@@ -164,7 +182,11 @@ def test_cli_identify_log_writes_config_and_figures(logs, tmp_path, neo):
     old = default_dict()
     assert {k: v for k, v in new.items() if k != "model"} == \
         {k: v for k, v in old.items() if k != "model"}
-    assert "c0 = " in out.read_text() and "c1 = " in out.read_text()
+    # the thrust map, as a commented onboard.thrust_map block to paste
+    snippet = out.read_text().split("# onboard:\n")[1]
+    tmap = yaml.safe_load(snippet.replace("# ", ""))["thrust_map"]
+    assert tmap["c0"] == pytest.approx(logsynth.C0, abs=0.003)
+    assert tmap["c1"] == pytest.approx(logsynth.C1, rel=0.01)
     for axis in ("roll", "pitch", "yaw", "drag", "thrust"):
         assert (tmp_path / "fig" / f"identify_{axis}.png").stat().st_size > 10_000
 
@@ -210,6 +232,20 @@ def test_bad_logs_one_line_exit_2(make, words, logs, neo, tmp_path):
     r = _cli("--log", str(path), "--no-figures", cwd=tmp_path)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and words[0] in lines[0], r.stderr
+
+
+def test_ulog_truncated_in_the_data(logs, neo, tmp_path):
+    """A ULog cut inside a message: the complete part is used and the table says so; cut
+    before the pitch steps, the error names the missing excitation and the truncation."""
+    data = logs["ulog"].read_bytes()
+    f = tmp_path / "cut.ulg"
+    f.write_bytes(data[:len(data) // 2 + 11])          # 10 bytes into a message
+    r = identify_log(read_log(f), neo.model.g)
+    assert "the ULog is truncated (ends inside a message at byte" in r.table()
+    assert r.roll.tau == pytest.approx(neo.model.tau_roll, rel=0.01)
+    f.write_bytes(data[:len(data) // 7 + 1])
+    with pytest.raises(LogError, match=r"no pitch excitation .*; the ULog is truncated"):
+        identify_log(read_log(f), neo.model.g)
 
 
 def test_bag_thrust_needs_a_mass(logs, neo):

@@ -62,6 +62,8 @@ def run(args) -> int:
     if args.out is not None:
         check_out_dir("--out", args.out)
     cfg = load_config(args.config)
+    cfg.require("plant", "`tavn-gen experiment`")
+    cfg.require("sensors", "`tavn-gen experiment`")
     sc = load_scenario(args.scenario)
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
