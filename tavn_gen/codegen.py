@@ -33,7 +33,7 @@ TEMPLATES = (
     ("README.md.j2", "README.md"),
 )
 
-PLANNER_TF_MAX = 1000.0   # s: the largest final time the planner accepts
+from .config import PLANNER_TF_MAX, PLANNER_TF_MIN  # noqa: E402  (s: the t_f range)
 
 _PRAGMA = ("/* tavn-gen: CasADi leaves some parameters unused. */\n"
            "#if defined(__GNUC__)\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n#endif\n")
@@ -151,6 +151,7 @@ def manifest(cfg: Config, files: list) -> dict:
                     "u_min": list(cfg.limits.u_min), "u_max": list(cfg.limits.u_max),
                     "pixel_target": list(pl.pixel_target), "max_iter": pl.max_iter,
                     "qp_max_iter": pl.qp_max_iter, "tol": pl.tol, "t_f_max": PLANNER_TF_MAX,
+                    "t_f_min": PLANNER_TF_MIN,
                     "newton_hessian_substeps": model.newton_hessian_substeps(pl.rk4_substeps),
                     "method": "sqp_gauss_newton_then_newton_l1_merit_line_search",
                     "cost": "sum_k<N 1/2|x_k-x_N|^2_Q + 1/2|u_k-u_ref|^2_R + 1/2 e(x_k)'H e(x_k),"
@@ -191,6 +192,7 @@ def render(cfg: Config) -> dict:
         "pl": cfg.planner, "pl_Q": _floats(cfg.planner.Q), "pl_R": _floats(cfg.planner.R),
         "pl_u_ref": _floats(cfg.planner.u_ref), "pl_pixel": _floats(cfg.planner.pixel_target),
         "pl_tol": repr(float(cfg.planner.tol)), "pl_tf_max": repr(PLANNER_TF_MAX),
+        "pl_tf_min": repr(PLANNER_TF_MIN),
         "p_cb": _floats(cfg.camera.p_cb), "R_bc": _floats(v for row in cfg.camera.R_bc for v in row),
         "sources": sorted(n for n in names if n.endswith(".c")),
         "headers": sorted(n for n in names if n.endswith(".h")),

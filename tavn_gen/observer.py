@@ -24,8 +24,9 @@ from .config import Config
 from .rotations import euler_to_R
 
 OK = 0
-STATUS_NAMES = {0: "ok", 1: "null", 2: "nonfinite", 3: "params", 4: "not_initialised",
-                5: "numeric"}
+# the observer's own range of the shared status table (tavn_status.h)
+STATUS_NAMES = {0: "ok", -101: "null", -102: "nonfinite", -103: "params", -104: "not_initialised",
+                -106: "input_range", -107: "corrupt", 101: "numeric"}
 
 PARAM_FIELDS = ("dt", "g", "drag_kd", "q_vel", "q_force", "r_pos", "r_vel",
                 "init_std_pos", "init_std_vel", "init_std_force", "f_max")

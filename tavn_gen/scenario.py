@@ -31,7 +31,8 @@ import numpy as np
 import yaml
 
 from .camera import Camera
-from .config import (NX, PLANNER_TF_MAX, PLANNER_TF_MIN, Config, ConfigError, _build, _check_list, _check_number, _f, _opt,
+from .config import (NX, PLANNER_TF_MAX, PLANNER_TF_MIN, Config, ConfigError, _build,
+                     _check_list, _check_number, _f, _opt,
                      builtin_yaml_names, cut, read_yaml, show)
 from .goal import goal_pose, goal_state
 

@@ -92,31 +92,32 @@ def test_nonfinite_input_rejected_state_unchanged(cfg, libpath):
         for i in range(9):
             y = x.copy()
             y[i] = bad
-            assert c.update(y, raise_on_error=False) == 2
+            assert c.update(y, raise_on_error=False) == -102
             assert c.raw_bytes() == before
         u = np.array([0, 0, 0, 9.81])
         u[3] = bad
-        assert c.predict(u, raise_on_error=False) == 2
+        assert c.predict(u, raise_on_error=False) == -102
         assert c.raw_bytes() == before
     z1, P1 = c.state()
     assert np.array_equal(z0, z1) and np.array_equal(P0, P1)
-    assert "non-finite" in c.status_string(2)
-    with pytest.raises(ObserverError, match="status 2"):
+    assert "non-finite" in c.status_string(-102)
+    with pytest.raises(ObserverError, match="status -102"):
         c.update(np.full(9, np.nan))
 
 
 def test_api_errors(cfg, libpath):
     lib = ctypes.CDLL(str(libpath))
     lib.tavn_observer_update.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    assert lib.tavn_observer_update(None, None) == 1
+    assert lib.tavn_observer_update(None, None) == -101
     for key, bad in (("dt", 0.0), ("r_pos", 0.0), ("q_force", -1.0), ("f_max", np.nan)):
-        with pytest.raises(ObserverError, match="status 3"):
+        with pytest.raises(ObserverError, match="status -103"):
             CObserver(libpath, observer_params(cfg, **{key: bad}))
     c = CObserver(libpath, observer_params(cfg))
-    with pytest.raises(ObserverError, match="status 4"):
+    with pytest.raises(ObserverError, match="status -104"):
         c.predict([0, 0, 0, 9.81])  # before reset
-    names = {c.status_string(s) for s in range(6)}
-    assert len(names) == 6 and "unknown" in c.status_string(99)
+    names = {c.status_string(s) for s in (0, -101, -102, -103, -104, -106, -107, 101)}
+    assert len(names) == 8 and "unknown" in c.status_string(99)
+    assert "unknown" in c.status_string(1)      # 1-5 are the tracker's/planner's codes
 
 
 @pytest.mark.compiler

@@ -14,6 +14,38 @@ static int tavn_obs_all_finite(const double *a, int n)
     return 1;
 }
 
+#define TAVN_OBS_MAGIC 0x6f627376
+
+/* 1 when every |a[i]| <= TAVN_INPUT_MAX (a[] finite). */
+static int tavn_obs_in_range(const double *a, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (fabs(a[i]) > TAVN_INPUT_MAX) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+static int tavn_obs_params_ok(const tavn_observer_params *p);
+
+/* The struct was set up by init (magic), has reached init (need 1) or reset (need 2),
+ * and its stored parameters and state are valid. */
+static int tavn_obs_check(const tavn_observer *obs, int need)
+{
+    if (obs->magic != TAVN_OBS_MAGIC || obs->initialised < need) {
+        return TAVN_OBSERVER_ERR_NOT_INITIALISED;
+    }
+    if (obs->initialised > 2 || !tavn_obs_params_ok(&obs->params) ||
+        !tavn_obs_all_finite(obs->z, TAVN_OBSERVER_NZ) ||
+        !tavn_obs_all_finite(&obs->P[0][0][0], 27) || !tavn_obs_all_finite(obs->att, 3) ||
+        !tavn_obs_all_finite(obs->v_meas, 3)) {
+        return TAVN_OBSERVER_ERR_CORRUPT;
+    }
+    return TAVN_OBSERVER_OK;
+}
+
 static int tavn_obs_pos(double x) { return isfinite(x) && x > 0.0; }
 static int tavn_obs_nonneg(double x) { return isfinite(x) && x >= 0.0; }
 
@@ -50,21 +82,26 @@ int tavn_observer_init(tavn_observer *obs, const tavn_observer_params *params)
     }
     obs->initialised = 1;
     obs->clamped = 0;
+    obs->magic = TAVN_OBS_MAGIC;
     return TAVN_OBSERVER_OK;
 }
 
 int tavn_observer_reset(tavn_observer *obs, const double x_meas[TAVN_OBSERVER_NY])
 {
+    int st;
     int i, a, b;
     const tavn_observer_params *p;
     if (obs == 0 || x_meas == 0) {
         return TAVN_OBSERVER_ERR_NULL;
     }
-    if (obs->initialised < 1) {
-        return TAVN_OBSERVER_ERR_NOT_INITIALISED;
+    if ((st = tavn_obs_check(obs, 1)) != TAVN_OBSERVER_OK) {
+        return st;
     }
     if (!tavn_obs_all_finite(x_meas, TAVN_OBSERVER_NY)) {
         return TAVN_OBSERVER_ERR_NONFINITE;
+    }
+    if (!tavn_obs_in_range(x_meas, TAVN_OBSERVER_NY)) {
+        return TAVN_OBSERVER_ERR_INPUT_RANGE;
     }
     p = &obs->params;
     for (i = 0; i < 3; ++i) {
@@ -89,6 +126,7 @@ int tavn_observer_reset(tavn_observer *obs, const double x_meas[TAVN_OBSERVER_NY
 
 int tavn_observer_update(tavn_observer *obs, const double x_meas[TAVN_OBSERVER_NY])
 {
+    int st;
     double z[TAVN_OBSERVER_NZ];
     double P[3][3][3];
     double n2 = 0.0;
@@ -98,11 +136,14 @@ int tavn_observer_update(tavn_observer *obs, const double x_meas[TAVN_OBSERVER_N
     if (obs == 0 || x_meas == 0) {
         return TAVN_OBSERVER_ERR_NULL;
     }
-    if (obs->initialised < 2) {
-        return TAVN_OBSERVER_ERR_NOT_INITIALISED;
+    if ((st = tavn_obs_check(obs, 2)) != TAVN_OBSERVER_OK) {
+        return st;
     }
     if (!tavn_obs_all_finite(x_meas, TAVN_OBSERVER_NY)) {
         return TAVN_OBSERVER_ERR_NONFINITE;
+    }
+    if (!tavn_obs_in_range(x_meas, TAVN_OBSERVER_NY)) {
+        return TAVN_OBSERVER_ERR_INPUT_RANGE;
     }
     p = &obs->params;
     for (i = 0; i < 3; ++i) {
@@ -191,6 +232,7 @@ int tavn_observer_update(tavn_observer *obs, const double x_meas[TAVN_OBSERVER_N
 
 int tavn_observer_predict(tavn_observer *obs, const double u[TAVN_OBSERVER_NU])
 {
+    int st;
     double z[TAVN_OBSERVER_NZ];
     double P[3][3][3];
     double acc[3];
@@ -203,11 +245,14 @@ int tavn_observer_predict(tavn_observer *obs, const double u[TAVN_OBSERVER_NU])
     if (obs == 0 || u == 0) {
         return TAVN_OBSERVER_ERR_NULL;
     }
-    if (obs->initialised < 2) {
-        return TAVN_OBSERVER_ERR_NOT_INITIALISED;
+    if ((st = tavn_obs_check(obs, 2)) != TAVN_OBSERVER_OK) {
+        return st;
     }
     if (!tavn_obs_all_finite(u, TAVN_OBSERVER_NU)) {
         return TAVN_OBSERVER_ERR_NONFINITE;
+    }
+    if (!tavn_obs_in_range(u, TAVN_OBSERVER_NU)) {
+        return TAVN_OBSERVER_ERR_INPUT_RANGE;
     }
     p = &obs->params;
     dt = p->dt;
@@ -288,12 +333,13 @@ int tavn_observer_predict(tavn_observer *obs, const double u[TAVN_OBSERVER_NU])
 
 int tavn_observer_force(const tavn_observer *obs, double f_ext[3])
 {
+    int st;
     int i;
     if (obs == 0 || f_ext == 0) {
         return TAVN_OBSERVER_ERR_NULL;
     }
-    if (obs->initialised < 2) {
-        return TAVN_OBSERVER_ERR_NOT_INITIALISED;
+    if ((st = tavn_obs_check(obs, 2)) != TAVN_OBSERVER_OK) {
+        return st;
     }
     for (i = 0; i < 3; ++i) {
         f_ext[i] = obs->z[6 + i];
@@ -304,12 +350,13 @@ int tavn_observer_force(const tavn_observer *obs, double f_ext[3])
 int tavn_observer_state(const tavn_observer *obs, double z[TAVN_OBSERVER_NZ],
                         double cov[TAVN_OBSERVER_NZ * TAVN_OBSERVER_NZ])
 {
+    int st;
     int i, a, b;
     if (obs == 0 || z == 0 || cov == 0) {
         return TAVN_OBSERVER_ERR_NULL;
     }
-    if (obs->initialised < 2) {
-        return TAVN_OBSERVER_ERR_NOT_INITIALISED;
+    if ((st = tavn_obs_check(obs, 2)) != TAVN_OBSERVER_OK) {
+        return st;
     }
     for (i = 0; i < TAVN_OBSERVER_NZ; ++i) {
         z[i] = obs->z[i];
@@ -346,6 +393,10 @@ const char *tavn_observer_status_string(int status)
         return "observer not initialised (call init, then reset)";
     case TAVN_OBSERVER_ERR_NUMERIC:
         return "update would give a non-finite state; state unchanged";
+    case TAVN_OBSERVER_ERR_INPUT_RANGE:
+        return "input out of range (magnitude above TAVN_INPUT_MAX); state unchanged";
+    case TAVN_OBSERVER_ERR_CORRUPT:
+        return "observer struct corrupted (stored parameters or state invalid)";
     default:
         return "unknown observer status";
     }

@@ -19,7 +19,9 @@
  * update(x_meas) -> estimate -> (controller) -> predict(u applied over the next period).
  *
  * C99, no allocation, no globals, no I/O.  Every call returns a status (0 = ok); on an
- * error the filter state is left exactly as it was.
+ * error the filter state is left exactly as it was.  Inputs are refused beyond
+ * TAVN_INPUT_MAX (1e6) in magnitude; every call checks the init magic and that the stored
+ * parameters and state are valid (a corrupted struct gives TAVN_OBSERVER_ERR_CORRUPT).
  */
 #ifndef TAVN_OBSERVER_H
 #define TAVN_OBSERVER_H
@@ -28,13 +30,18 @@
 #define TAVN_OBSERVER_NY 9 /* measurement vector layout: the 9-state [p, rpy, v] */
 #define TAVN_OBSERVER_NU 4 /* u = [roll_cmd, pitch_cmd, yaw_rate_cmd, thrust_cmd] */
 
-/* Status codes (distinct; 0 is success). */
+#include "tavn_status.h"
+
+/* Status codes: the observer's own range of the shared table (tavn_status.h), so they
+ * never collide with the tracker's and planner's; tavn_status_string names them too. */
 #define TAVN_OBSERVER_OK 0
-#define TAVN_OBSERVER_ERR_NULL 1            /* a NULL pointer argument */
-#define TAVN_OBSERVER_ERR_NONFINITE 2       /* a NaN or infinite input */
-#define TAVN_OBSERVER_ERR_PARAMS 3          /* params out of range at init */
-#define TAVN_OBSERVER_ERR_NOT_INITIALISED 4 /* init/reset not done */
-#define TAVN_OBSERVER_ERR_NUMERIC 5         /* the update would produce a non-finite state */
+#define TAVN_OBSERVER_ERR_NULL TAVN_OBS_ERR_NULL                    /* -101: NULL argument */
+#define TAVN_OBSERVER_ERR_NONFINITE TAVN_OBS_ERR_NONFINITE          /* -102: NaN or Inf input */
+#define TAVN_OBSERVER_ERR_PARAMS TAVN_OBS_ERR_PARAMS                /* -103: params at init */
+#define TAVN_OBSERVER_ERR_NOT_INITIALISED TAVN_OBS_ERR_NOT_INITIALIZED /* -104: no init/reset */
+#define TAVN_OBSERVER_ERR_INPUT_RANGE TAVN_OBS_ERR_INPUT_RANGE      /* -106: |input| > 1e6 */
+#define TAVN_OBSERVER_ERR_CORRUPT TAVN_OBS_ERR_CORRUPT              /* -107: stored state bad */
+#define TAVN_OBSERVER_ERR_NUMERIC TAVN_OBS_NUMERIC /* 101: update would give a non-finite state */
 
 typedef struct {
     double dt;             /* filter period (s), > 0 */
@@ -58,6 +65,7 @@ typedef struct {
     double v_meas[3];            /* last measured velocity (m/s) */
     int initialised;             /* 1 after init, 2 after reset */
     int clamped;                 /* 1 if the last update clamped |d| to f_max */
+    int magic;                   /* set by init: a struct of other bytes is refused */
 } tavn_observer;
 
 int tavn_observer_init(tavn_observer *obs, const tavn_observer_params *params);

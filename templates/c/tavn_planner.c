@@ -28,7 +28,7 @@ static int valid(const tavn_planner *p)
 {
     if (!p) return TAVN_ERR_NULL;
     if (p->magic != MAGIC) return TAVN_ERR_NOT_INITIALIZED;
-    return TAVN_OK;
+    return tavn_qp_check_state(&p->qp, p->st, N, TAVN_PLANNER_QP_MAX_ITER);
 }
 
 int tavn_planner_init(tavn_planner *p)
@@ -65,9 +65,12 @@ int tavn_planner_set_guess(tavn_planner *p, int k, const double *x, const double
     if (u && k < N && (s = tavn_check_input(u, NU)) != 0) return s;
     if (x)
         for (i = 0; i < NX; ++i) p->x[k][i] = x[i];
-    if (u && k < N)
+    if (u && k < N)   /* as the tracker's: a u outside [u_min, u_max] is refused, not clamped */
         for (i = 0; i < NU; ++i)
-            p->u[k][i] = tavn_clampd(u[i], tavn_planner_u_min[i], tavn_planner_u_max[i]);
+            if (!(u[i] >= tavn_planner_u_min[i] && u[i] <= tavn_planner_u_max[i]))
+                return TAVN_ERR_INPUT_RANGE;
+    if (u && k < N)
+        for (i = 0; i < NU; ++i) p->u[k][i] = u[i];
     p->warm = 1;
     p->lam_warm = 0;
     return TAVN_OK;
@@ -200,7 +203,7 @@ static int eval_residual(const double *x, const double *P, double *r, double *J)
 static void interpolate(tavn_planner *p, const double *x0, double t_f)
 {
     int k, i;
-    double s, u[NU], inv_tf = (tavn_finite(t_f) && t_f > 0.0) ? 1.0 / t_f : 0.0;
+    double s, u[NU], inv_tf = (tavn_finite(t_f) && t_f >= TAVN_PLANNER_TF_MIN) ? 1.0 / t_f : 0.0;
     for (k = 0; k <= N; ++k) {
         s = (double)k / N;
         for (i = 0; i < NX; ++i) p->x[k][i] = x0[i] + s * (p->x_goal[i] - x0[i]);
@@ -273,6 +276,7 @@ int tavn_planner_cold_start(tavn_planner *p, const double *x0, const double *x_g
     if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX))) return s;
     if (!tavn_finite(t_f)) return TAVN_ERR_NONFINITE_INPUT;
     if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return TAVN_ERR_ARGUMENT;
+    if (t_f < TAVN_PLANNER_TF_MIN) return TAVN_ERR_ARGUMENT;   /* 1/t_f, t_f² stay in range */
     for (i = 0; i < NX; ++i) p->x_goal[i] = x_goal[i];
     p->x_goal[5] = x0[5] + tavn_wrap(x_goal[5] - x0[5]);
     cold_start(p, x0, t_f);
@@ -537,15 +541,18 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
     if (s) return s;
     p->iter = p->qp_iter = 0;
-    if (!x0 || !x_goal || !target_w) return (p->status = TAVN_ERR_NULL);
-    if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX)))
-        return (p->status = s);
+    if (!x0 || !x_goal || (s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX))) {
+        p->warm = p->lam_warm = 0;   /* no fallback can be stored: at least drop the warm start */
+        return (p->status = x0 && x_goal ? s : TAVN_ERR_NULL);
+    }
     for (i = 0; i < NX; ++i) p->x_goal[i] = x_goal[i];
     p->x_goal[5] = x0[5] + tavn_wrap(x_goal[5] - x0[5]);
     /* from here on x0 and the goal are valid: every failure stores the PBVS fallback */
+    if (!target_w) return fail(p, x0, t_f, TAVN_ERR_NULL);
     if ((s = tavn_check_input(target_w, 3)) != 0) return fail(p, x0, t_f, s);
     if (!tavn_finite(t_f)) return fail(p, x0, t_f, TAVN_ERR_NONFINITE_INPUT);
     if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return fail(p, x0, t_f, TAVN_ERR_ARGUMENT);
+    if (t_f < TAVN_PLANNER_TF_MIN) return fail(p, x0, t_f, TAVN_ERR_ARGUMENT);
     for (i = 0; i < 3; ++i) p->target[i] = target_w[i];
     p->h = t_f / N;
     if (depth(p->x_goal, target_w) < DEPTH_MIN || depth(x0, target_w) < DEPTH_MIN)

@@ -1059,3 +1059,28 @@ int tavn_qp_solve(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     if (s) return s;
     return tavn_qp_solve_factored(qp, st, dx0);
 }
+
+int tavn_qp_check_state(const tavn_qp *qp, const tavn_qp_stage *st, int N, int max_iter)
+{
+    int i, j, k;
+    if (!qp || !st) return TAVN_ERR_NULL;
+    if (qp->N != N || qp->max_iter != max_iter || (qp->terminal & ~1) || (qp->factored & ~1)
+        || qp->nhist < 0 || qp->nhist > TAVN_QP_HIST * (max_iter + 2))
+        return TAVN_ERR_CORRUPT;
+    for (i = 0; i < NX; ++i)
+        if (qp->piv[i] < 0 || qp->piv[i] >= NX) return TAVN_ERR_CORRUPT;
+    for (j = 0; j < NX; ++j) {
+        if (qp->a_nz[j] > NX) return TAVN_ERR_CORRUPT;
+        for (i = 0; i < qp->a_nz[j]; ++i)
+            if (qp->a_row[NX * j + i] >= NX) return TAVN_ERR_CORRUPT;
+    }
+    for (j = 0; j < NU; ++j) {
+        if (qp->b_nz[j] > NX) return TAVN_ERR_CORRUPT;
+        for (i = 0; i < qp->b_nz[j]; ++i)
+            if (qp->b_row[NX * j + i] >= NX) return TAVN_ERR_CORRUPT;
+    }
+    for (k = 0; k <= N; ++k)
+        for (i = 0; i < NU; ++i)
+            if (st[k].act[i] < -1 || st[k].act[i] > 1) return TAVN_ERR_CORRUPT;
+    return TAVN_OK;
+}

@@ -113,5 +113,9 @@ double tavn_qp_objective(const tavn_qp *qp, const tavn_qp_stage *st);
 
 int tavn_qp_sizeof_stage(void);
 int tavn_qp_sizeof(void);
+/* TAVN_ERR_CORRUPT unless every count and index the solver reads from qp and st[0..N]
+ * is in range (N and max_iter as set up, flags 0/1, act[] in {-1, 0, 1}, the structure's
+ * rows and the LU pivots < NX): the entry points' guard against a corrupted struct. */
+int tavn_qp_check_state(const tavn_qp *qp, const tavn_qp_stage *st, int N, int max_iter);
 
 #endif

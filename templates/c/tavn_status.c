@@ -19,6 +19,14 @@ const char *tavn_status_string(int status)
     case TAVN_ERR_ARGUMENT: return "invalid argument";
     case TAVN_ERR_TARGET_BEHIND: return "target behind the camera at the start or the goal";
     case TAVN_ERR_INPUT_RANGE: return "input out of range (magnitude above TAVN_INPUT_MAX)";
+    case TAVN_ERR_CORRUPT: return "solver struct corrupted (an internal count or index out of range)";
+    case TAVN_OBS_NUMERIC: return "observer: update would give a non-finite state; state unchanged";
+    case TAVN_OBS_ERR_NULL: return "observer: NULL pointer argument";
+    case TAVN_OBS_ERR_NONFINITE: return "observer: non-finite input (NaN or Inf); state unchanged";
+    case TAVN_OBS_ERR_PARAMS: return "observer: params out of range (dt, g, r_*, init_std_*, f_max > 0; drag_kd, q_* >= 0)";
+    case TAVN_OBS_ERR_NOT_INITIALIZED: return "observer: not initialised (call init, then reset)";
+    case TAVN_OBS_ERR_INPUT_RANGE: return "observer: input out of range (magnitude above TAVN_INPUT_MAX); state unchanged";
+    case TAVN_OBS_ERR_CORRUPT: return "observer: struct corrupted (stored parameters or state invalid)";
     default: return "unknown status";
     }
 }

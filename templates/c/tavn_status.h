@@ -21,6 +21,16 @@
 #define TAVN_ERR_ARGUMENT (-5)    /* invalid argument (size, option) */
 #define TAVN_ERR_INPUT_RANGE (-6) /* input magnitude beyond TAVN_INPUT_MAX */
 #define TAVN_ERR_TARGET_BEHIND (-7) /* planner: target behind the camera at the start or goal */
+#define TAVN_ERR_CORRUPT (-20)    /* magic intact but an internal count or index out of range */
+/* The disturbance observer (tavn_observer) has its own range, so that a code names the
+ * solver it came from: 101 is its outcome, -101 .. -107 its API errors. */
+#define TAVN_OBS_NUMERIC 101              /* observer: update would give a non-finite state */
+#define TAVN_OBS_ERR_NULL (-101)          /* observer: NULL pointer argument */
+#define TAVN_OBS_ERR_NONFINITE (-102)     /* observer: NaN or Inf input */
+#define TAVN_OBS_ERR_PARAMS (-103)        /* observer: params out of range at init */
+#define TAVN_OBS_ERR_NOT_INITIALIZED (-104) /* observer: init/reset not done (or no magic) */
+#define TAVN_OBS_ERR_INPUT_RANGE (-106)   /* observer: input magnitude above TAVN_INPUT_MAX */
+#define TAVN_OBS_ERR_CORRUPT (-107)       /* observer: magic intact, stored state invalid */
 
 #define TAVN_INPUT_MAX 1e6
 

@@ -102,7 +102,7 @@ static int valid(const tavn_tracker *t)
 {
     if (!t) return TAVN_ERR_NULL;
     if (t->magic != MAGIC) return TAVN_ERR_NOT_INITIALIZED;
-    return TAVN_OK;
+    return tavn_qp_check_state(&t->qp, t->st, N, TAVN_TRACKER_QP_MAX_ITER);
 }
 
 int tavn_tracker_set_reference(tavn_tracker *t, int k, const double *x_ref, const double *u_ref)

@@ -38,9 +38,10 @@ static inline double tavn_wrap(double a)
     return w;
 }
 
+/* v limited to [lo, hi]; a NaN v gives lo, so a clamped value is always in the box. */
 static inline double tavn_clampd(double v, double lo, double hi)
 {
-    return v < lo ? lo : (v > hi ? hi : v);
+    return v >= lo ? (v > hi ? hi : v) : lo;
 }
 
 #endif
