@@ -277,6 +277,13 @@ def run(args) -> int:
                     (f"{p}_tracker_feedback", s_fb),
                     ("CasADi sqpmethod+qrqp (1 it, C)", s_peer)):
         print(f"{name:34s}{s[0]:10.1f}{s[1]:10.1f}{s[2]:10.1f}")
+    if getattr(args, "long", False):     # the tail: bounded worst case over >= 100 000 steps
+        print(f"tail over {steps} steps (µs):")
+        for name, ns in ((f"{p}_tracker_step", rec["step"]), (f"{p}_tracker_preparation", rec["prep"]),
+                         (f"{p}_tracker_feedback", rec["fb"]), ("CasADi peer", peer_ns)):
+            a = np.asarray(ns, float) / 1e3
+            print(f"  {name:32s} p99.9 {np.percentile(a, 99.9):8.1f}   max {a.max():8.1f}   "
+                  f"(steps above 1 ms: {int((a > 1e3).sum())})")
     print(f"ratio peer / step (median): {s_peer[0] / s_step[0]:.1f}x; "
           f"peer / feedback: {s_peer[0] / s_fb[0]:.1f}x")
     print(f"same problem: first-step u0 of tracker and peer (identical start) differ by "

@@ -175,6 +175,7 @@ def test_unreadable_file_is_a_config_error(tmp_path, monkeypatch):
     (("plan", "--tf", "1e-300", "--method", "pbvs", "--out", "x.json"), ["--tf", "1e-300"]),
     (("plan", "--tf", "60", "--out", "x.json"), ["--tf", "[0.01, 50] s"]),
     (("plan", "--tf", "5", "--seed", "-1", "--out", "x.json"), ["--seed"]),
+    (("bench", "planner", "--long"), ["--long", "bench tracker"]),
 ])
 def test_bad_options_exit_2_in_one_line(tmp_path, args, words):
     _one_line_exit_2(_cli(*args, cwd=tmp_path), *words)

@@ -61,7 +61,9 @@ typedef struct tavn_planner {
 } tavn_planner;
 
 int tavn_planner_init(tavn_planner *p);
-/* x0, x_goal: 9-states; target_w: the target point in the world frame; t_f > 0 s. */
+/* x0, x_goal: 9-states; target_w: the target point in the world frame; t_f in
+ * [TAVN_PLANNER_TF_MIN, TAVN_PLANNER_TF_MAX] s.  NULL or invalid x0 / x_goal: the status,
+ * the stored solution untouched but the warm start dropped. */
 int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                        const double *target_w, double t_f);
 /* k = 0..N; u at k = N is left untouched (may be NULL). */

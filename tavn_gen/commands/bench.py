@@ -14,6 +14,9 @@ def add_arguments(p):
                    help="planner: paper-sim problems to solve (default 52)")
     p.add_argument("--repeat", type=int, default=1, metavar="K",
                    help="planner: time every solve K times and keep the fastest (default 1)")
+    p.add_argument("--long", action="store_true",
+                   help="tracker: at least 100000 closed-loop steps and the tail of the step "
+                        "times (p99.9 and max): the bounded worst case")
     p.add_argument("--random", type=int, default=0, metavar="N",
                    help="planner: also solve N random problems with C and IPOPT and report "
                         "how often they agree (default 0)")
@@ -32,6 +35,10 @@ def run(args) -> int:
         raise ConfigError(f"--repeat = {args.repeat}: allowed [1, 100]")
     if not 0 <= args.random <= 10_000:
         raise ConfigError(f"--random = {args.random}: allowed [0, 10000]")
+    if args.long:
+        if args.target != "tracker":
+            raise ConfigError("--long: only for 'bench tracker'")
+        args.steps = max(args.steps, 100_000)
     name = f"tavn_gen.bench_{args.target}"
     try:
         mod = importlib.import_module(name)
