@@ -121,6 +121,11 @@ class Tracker:
             f.argtypes = args
             f.restype = ctypes.c_int
             self._f[name] = f
+        f = getattr(L.lib, f"{p}_tracker_set_target", None)   # absent in older builds
+        if f is not None:
+            f.argtypes, f.restype = [vp, _D], ctypes.c_int
+            self._f["set_target"] = f
+        self.image_weight = float(L.manifest["tracker"].get("image", {}).get("weight", 0.0))
         self.init()
 
     @property
@@ -147,6 +152,14 @@ class Tracker:
     def set_disturbance(self, f_ext):
         f = _vec(f_ext, 3, "f_ext")
         self.L.check("set_disturbance", self._f["set_disturbance"](self._t, _ptr(f)))
+
+    def set_target(self, target):
+        """The target's world position for the perception-aware term (``image_weight``)."""
+        if "set_target" not in self._f:
+            raise TrackerError("set_target", -1, f"library {self.L.path} has no set_target "
+                               "(built before the perception-aware tracker): rebuild it")
+        P = _vec(target, 3, "target")
+        self.L.check("set_target", self._f["set_target"](self._t, _ptr(P)))
 
     def set_guess(self, k: int, x=None, u=None):
         xa = None if x is None else _vec(x, self.nx, "x")

@@ -34,6 +34,7 @@ TEMPLATES = (
 )
 
 PLANNER_TF_MAX = 1000.0   # s: the largest final time the planner accepts
+TRACKER_IMAGE_MIN_DEPTH = 0.5   # m: tracker stages with the target nearer (or behind) skip the image term
 
 _PRAGMA = ("/* tavn-gen: CasADi leaves some parameters unused. */\n"
            "#if defined(__GNUC__)\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n#endif\n")
@@ -77,7 +78,8 @@ def model_functions(cfg: Config) -> list:
                cse=True),
         _dense(model.dynamics(cfg), f"{p}_dynamics"),
         _dense(model.image_residual(cfg), f"{p}_image_residual"),
-    ]
+    ] + ([_dense(model.tracker_image(cfg), f"{p}_tracker_image", cse=True)]
+         if t.image_weight > 0 else [])
 
 
 def jacobian_structure(f: ca.Function) -> tuple:
@@ -145,7 +147,15 @@ def manifest(cfg: Config, files: list) -> dict:
                     "R": list(t.R), "P": list(t.P), "u_min": list(cfg.limits.u_min),
                     "u_max": list(cfg.limits.u_max), "qp_max_iter": t.qp_max_iter,
                     "qp_method": "riccati_primal_dual_active_set",
-                    "cost": "sum_k<N |x_k-x_ref_k|^2_Q + |u_k-u_ref_k|^2_R + |x_N-x_ref_N|^2_P"},
+                    "cost": "sum_k<N |x_k-x_ref_k|^2_Q + |u_k-u_ref_k|^2_R + |x_N-x_ref_N|^2_P",
+                    **({"image": {
+                        "weight": t.image_weight, "H": [float(v) for v in cfg.H.diagonal()],
+                        "pixel_target": list(pl.pixel_target),
+                        "min_depth": TRACKER_IMAGE_MIN_DEPTH,
+                        "cost": "+ weight * sum_k<=N e(x_k)'H e(x_k), e = pi(x_k, target) - "
+                                "pixel_target; stages with the target nearer than min_depth "
+                                "(optical z) leave it out; target: set_target (world)"}}
+                       if t.image_weight > 0 else {})},
         "planner": {"N": pl.N, "rk4_substeps": pl.rk4_substeps, "Q": list(pl.Q), "R": list(pl.R),
                     "H": [float(v) for v in cfg.H.diagonal()], "u_ref": list(pl.u_ref),
                     "u_min": list(cfg.limits.u_min), "u_max": list(cfg.limits.u_max),
@@ -183,6 +193,8 @@ def render(cfg: Config) -> dict:
         "u_min": _floats(cfg.limits.u_min), "u_max": _floats(cfg.limits.u_max),
         "Q": _floats(cfg.tracker.Q), "R": _floats(cfg.tracker.R), "P": _floats(cfg.tracker.P),
         "g": repr(float(cfg.model.g)), "dt": repr(float(cfg.tracker.dt)),
+        "image_weight": repr(float(cfg.tracker.image_weight)),
+        "image_min_depth": repr(TRACKER_IMAGE_MIN_DEPTH),
         "A_nz": ", ".join(map(str, tracker_structure(cfg)[0])),
         "B_nz": ", ".join(map(str, tracker_structure(cfg)[1])),
         "pl_A_nz": ", ".join(map(str, planner_structure(cfg)[0])),

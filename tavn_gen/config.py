@@ -86,6 +86,9 @@ class TrackerConfig:
     R: tuple = _f(0.0, 1e8, length=NU, lo_open=True)
     P: tuple = _f(0.0, 1e8, length=NX)
     qp_max_iter: int = _f(1, 1000)
+    image_weight: float = _opt(0.0, lo=0.0, hi=1e6,
+                               doc="perception-aware term: weight of the planner's H-weighted "
+                                   "re-projection error at every tracker stage (0 = paper eq. 5)")
 
 
 @dataclass(frozen=True)
@@ -190,6 +193,8 @@ class Config:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        if d["tracker"]["image_weight"] == 0.0:   # the default: the dict (and hash) of before
+            d["tracker"].pop("image_weight")
         return d
 
     def hash(self) -> str:

@@ -244,3 +244,16 @@ def planner_newton_stage(cfg: Config, substeps: int, hessian_substeps: int | Non
                         Hz[:NX, :NX], Hz[NX:, :NX], Hz[NX:, NX:], r, ca.jacobian(r, x)],
                        ["x", "u", "f_ext", "h", "lam", "P_world", "p_i"],
                        ["x_next", "A", "B", "Hxx", "Hux", "Huu", "r", "J"])
+
+
+def tracker_image(cfg: Config) -> ca.Function:
+    """(x, P_world, p_i) -> (r, J, depth): the planner's image residual (:func:`image_residual`,
+    r = H^½(π(x, P) − p_i), J = ∂r/∂x) and the target's depth in the optical frame, for
+    the perception-aware tracker's stage cost w·½ rᵀr (w = ``tracker.image_weight``)."""
+    x = ca.SX.sym("x", NX)
+    P = ca.SX.sym("P_world", 3)
+    pi = ca.SX.sym("p_i", 2)
+    r, J = image_residual(cfg)(x, P, pi)
+    depth = camera_point_expr(cfg, x, P)[2]
+    return ca.Function("tracker_image", [x, P, pi], [r, J, depth],
+                       ["x", "P_world", "p_i"], ["r", "J", "depth"])

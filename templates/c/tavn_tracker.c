@@ -164,6 +164,41 @@ static int eval_stage(const double *x, const double *u, const double *f, double 
     return tavn_tracker_stage(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
+#ifdef TAVN_TRACKER_IMAGE
+/* The perception-aware stage term, Gauss-Newton: Q_k = diag(w) + weight JᵀJ and
+ * q_k += weight Jᵀr, with r = H^½(π(x_k, target) − p_i) and J = ∂r/∂x from the planner's
+ * image residual.  No term at a stage whose target is nearer than min_depth (or behind
+ * the camera), or before a target is set. */
+static int image_term(const tavn_tracker *t, int k, tavn_qp_stage *c, const double *w)
+{
+    const casadi_real *arg[tavn_tracker_image_SZ_ARG + 1];
+    casadi_real *res[tavn_tracker_image_SZ_RES + 1];
+    casadi_int iw[tavn_tracker_image_SZ_IW + 1];
+    casadi_real wk[tavn_tracker_image_SZ_W + 1];
+    double r[2], J[2 * NX], depth = 0.0;
+    const double a = tavn_tracker_image_weight;
+    int i, j;
+    for (i = 0; i < NX * NX; ++i) c->Q[i] = 0.0;
+    for (i = 0; i < NX; ++i) c->Q[i + NX * i] = w[i];
+    if (!t->has_target) return TAVN_OK;
+    arg[0] = t->x[k];
+    arg[1] = t->target;
+    arg[2] = tavn_tracker_image_p_i;
+    res[0] = r;
+    res[1] = J;
+    res[2] = &depth;
+    if (tavn_tracker_image(arg, res, iw, wk, 0)) return TAVN_MODEL_ERROR;
+    if (!(depth >= tavn_tracker_image_min_depth) || !finite_block(r, 2) || !finite_block(J, 2 * NX))
+        return TAVN_OK;
+    for (j = 0; j < NX; ++j) {
+        for (i = 0; i < NX; ++i)
+            c->Q[i + NX * j] += a * (J[2 * i] * J[2 * j] + J[2 * i + 1] * J[2 * j + 1]);
+        c->q[j] += a * (J[2 * j] * r[0] + J[2 * j + 1] * r[1]);
+    }
+    return TAVN_OK;
+}
+#endif
+
 int tavn_tracker_preparation(tavn_tracker *t)
 {
     int s = valid(t), k, i;
@@ -178,6 +213,9 @@ int tavn_tracker_preparation(tavn_tracker *t)
             if (i == 5) e = tavn_wrap(e);   /* yaw reference unwrapped next to the plan's yaw */
             c->q[i] = w[i] * e;
         }
+#ifdef TAVN_TRACKER_IMAGE
+        if ((s = image_term(t, k, c, w)) != 0) return s;
+#endif
         if (k == N) break;
         if ((s = eval_stage(t->x[k], t->u[k], t->f_ext, xn, c->A, c->B)) != 0) return s;
         for (i = 0; i < NX; ++i) c->b[i] = xn[i] - t->x[k + 1][i];
@@ -282,5 +320,17 @@ int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback_m
     if (s) return s;
     if (iterations) *iterations = t->qp.iter;
     if (fallback_mode) *fallback_mode = t->qp.fallback;
+    return TAVN_OK;
+}
+
+int tavn_tracker_set_target(tavn_tracker *t, const double *target)
+{
+    int s = valid(t), i;
+    if (s) return s;
+    if (!target) return TAVN_ERR_NULL;
+    if ((s = tavn_check_input(target, 3)) != 0) return s;
+    for (i = 0; i < 3; ++i) t->target[i] = target[i];
+    t->has_target = 1;
+    t->prepared = 0;
     return TAVN_OK;
 }

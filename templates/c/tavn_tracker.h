@@ -4,6 +4,7 @@
  * Typical use at each control tick:
  *   tavn_tracker_set_reference(&t, k, x_ref, u_ref);   k = 0..N (optional)
  *   tavn_tracker_set_disturbance(&t, f_ext);            (optional)
+ *   tavn_tracker_set_target(&t, target);                (optional, perception-aware term)
  *   tavn_tracker_step(&t, x0, u0);                      apply u0
  * or, to cut the latency after the state arrives, call tavn_tracker_preparation()
  * once the references are set and tavn_tracker_feedback() when x0 arrives.  Changing
@@ -30,6 +31,8 @@ typedef struct tavn_tracker {
     double x_ref[TAVN_TRACKER_N + 1][TAVN_NX];
     double u_ref[TAVN_TRACKER_N][TAVN_NU];
     double f_ext[3];
+    double target[3];  /* world position of the target (perception-aware term) */
+    int has_target;
     int prepared;      /* linearisation and factorisation match the plan and data */
     int status;        /* status of the last feedback */
     int magic;
@@ -48,5 +51,8 @@ int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double
 /* Active-set iterations and fallback mode (0 none, else the QP's fallback path) of the last QP. */
 int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback);
 int tavn_tracker_sizeof(void);
+/* The target's world position for the perception-aware term (tracker.image_weight > 0:
+ * weight * e'He at every stage, e = pi(x_k, target) - p_i); stored but unused otherwise. */
+int tavn_tracker_set_target(tavn_tracker *t, const double *target);
 
 #endif
