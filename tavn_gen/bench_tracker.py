@@ -178,6 +178,42 @@ def _flight(cfg, steps, control, f_true):
     return x
 
 
+IMAGE_TARGET = np.array([10.0, 10.0, -3.0])   # in view over the whole bench flight
+
+
+def _image_term_steps(cfg, weight: float, steps: int, f_true) -> tuple[list, int]:
+    """Step times (ns, in C) of the perception-aware tracker (image_weight = weight, the
+    target at IMAGE_TARGET) on the bench flight, and its non-zero statuses."""
+    cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, image_weight=weight))
+    N, dt, p = cfg.tracker.N, cfg.tracker.dt, cfg.prefix
+    hover = np.array([0.0, 0.0, 0.0, cfg.model.g])
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d)
+        _progress(f"building the perception-aware tracker (image_weight = {weight:g})")
+        codegen.generate(cfg, folder)
+        codegen.compile_library(folder)
+        L = Library(folder)
+        step_fn = getattr(_harness(folder, p), f"{p}_bench_step")
+        step_fn.restype = ctypes.c_int
+        t = Tracker(L)
+        t.set_disturbance(f_true)
+        t.set_target(IMAGE_TARGET)
+        u0, ns, times, bad = np.zeros(4), (ctypes.c_longlong * 2)(), [], 0
+
+        def control(x, time):
+            nonlocal bad
+            for k in range(N + 1):
+                t.set_reference(k, reference_at(time + k * dt), hover if k < N else None)
+            xc = np.ascontiguousarray(x)
+            bad += step_fn(t.handle, xc.ctypes.data_as(_D), u0.ctypes.data_as(_D), ns) != 0
+            times.append(ns[0])
+            return u0.copy()
+
+        _progress(f"{steps} closed-loop steps with the image term")
+        _flight(cfg, steps, control, f_true)
+    return times, bad
+
+
 def run(args) -> int:
     cfg = load_config(args.config)
     if args.N is not None and args.N != cfg.tracker.N:
@@ -291,6 +327,14 @@ def run(args) -> int:
     print(f"tracker non-zero statuses: {n_bad} of {2 * steps}; peer failures: {peer_fail}")
     print(f"final position error: tracker {np.linalg.norm(x_end[:3] - reference_at(steps * 0.01)[:3]):.3f} m, "
           f"peer {np.linalg.norm(x_peer[:3] - reference_at(steps * 0.01)[:3]):.3f} m")
+    w = getattr(args, "image_weight", None)
+    if w is not None:
+        img_ns, img_bad = _image_term_steps(cfg, float(w), steps, f_true)
+        s_img = _stats(img_ns)
+        name = f"{p}_tracker_step + image (w {w:g})"
+        print(f"{name:34s}{s_img[0]:10.1f}{s_img[1]:10.1f}{s_img[2]:10.1f}")
+        print(f"ratio with / without the image term (median step): {s_img[0] / s_step[0]:.2f}x; "
+              f"non-zero statuses with it: {img_bad} of {steps}")
     print(f"sizeof({p}_tracker) = {t_sizeof} bytes")
     own = sum(_text(size_out, f"{p}_{n}.o") for n in ("tracker", "qp", "status"))
     print(f"tracker code (text): {p}_tracker.o + {p}_qp.o + {p}_status.o = {own} bytes, "

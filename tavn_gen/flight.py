@@ -374,6 +374,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
         n_replan = 1
         next_replan = 1.0 / replan_hz
     status_string = tracker.L.status_string
+    image_term = getattr(tracker, "image_weight", 0.0) > 0
     N = tracker.N                           # the compiled horizon and prediction step
     dt_pred = tracker.dt
     dt = cfg.observer.dt
@@ -417,6 +418,8 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                 observer.update(y)
             f_est = observer.force
             tracker.set_disturbance(f_est)
+            if image_term:     # perception-aware tracker: the target the vehicle believes in
+                tracker.set_target(target_det if pred is None else pred.predict(t)[0])
             P_now = scenario.target_at(t) if moving else target_true
             PT[k] = P_now
             if t >= next_replan - 1e-9:

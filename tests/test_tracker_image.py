@@ -169,3 +169,25 @@ def test_set_target_checks_its_input(img_lib):
     t.set_target([-50.0, 0.0, 0.0])
     s, u = t.step_status(np.zeros(9))
     assert s == 0 and np.all(np.isfinite(u))
+
+
+def test_flight_with_the_image_term(cfg, img_lib, neo_build):
+    """A short flight (2 m hop to the paper-sim goal): the flight loop gives the tracker the
+    detected target; it keeps the tag nearer p_i than the plain tracker on the same seed,
+    and still reaches the goal without tracker failures, though more slowly (the image
+    term resists the tilt that accelerates the vehicle: 0.10 m off 1 s after t_f)."""
+    from tavn_gen.config import default_dict as cdict
+    from tavn_gen.flight import fly
+    from tavn_gen.scenario import default_dict as sdict, from_dict as sfrom
+    d = sdict("paper-sim")
+    d.update(name="hop", start=[6.0, 0.0, 9.4, 0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
+             extra_time=3.0, t_f_values=[3.0], trials=1)
+    hop = sfrom(d)
+    c = cdict()
+    c["tracker"]["image_weight"] = WEIGHT
+    cfg_img = from_dict(c)
+    r_img = fly(cfg_img, hop, "ovs", 3.0, seed=4, lib=img_lib.folder)
+    r = fly(cfg, hop, "ovs", 3.0, seed=4, lib=neo_build)
+    assert r_img.metrics["tracker_failures"] == 0 and r_img.metrics["final_pos_err"] < 0.05
+    assert r_img.metrics["avg_px"] < r.metrics["avg_px"]
+    assert not np.array_equal(r_img.u, r.u)

@@ -17,6 +17,9 @@ def add_arguments(p):
     p.add_argument("--random", type=int, default=0, metavar="N",
                    help="planner: also solve N random problems with C and IPOPT and report "
                         "how often they agree (default 0)")
+    p.add_argument("--image-weight", type=float, default=None, metavar="W",
+                   help="tracker: also time the perception-aware tracker (tracker.image_weight "
+                        "= W, a target in view) on the same flight, against the plain one")
 
 
 def run(args) -> int:
@@ -32,6 +35,9 @@ def run(args) -> int:
         raise ConfigError(f"--repeat = {args.repeat}: allowed [1, 100]")
     if not 0 <= args.random <= 10_000:
         raise ConfigError(f"--random = {args.random}: allowed [0, 10000]")
+    w = getattr(args, "image_weight", None)
+    if w is not None and not (0.0 < w <= 1e6):
+        raise ConfigError(f"--image-weight = {w}: allowed (0, 1000000]")
     name = f"tavn_gen.bench_{args.target}"
     try:
         mod = importlib.import_module(name)
