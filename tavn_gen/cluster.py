@@ -158,6 +158,12 @@ def parse_local(scheduler: str):
     return None
 
 
+def check_retries(retries) -> int:
+    if isinstance(retries, bool) or not isinstance(retries, int) or not 0 <= retries <= 100:
+        raise ConfigError(f"retries = {retries!r} is out of range; allowed [0, 100]")
+    return retries
+
+
 @contextlib.contextmanager
 def connect(scheduler):
     """A ``distributed.Client`` for a scheduler address or ``local[:N]`` (a LocalCluster of
@@ -213,8 +219,7 @@ def run_flights(client, jobs: list[FlightJob], progress=None, retries: int = 1,
     :class:`~tavn_gen.experiment.Progress` updated as flights finish (``note(job,
     result)`` its text).  Library bundles are scattered once to every worker."""
     from distributed import as_completed
-    if not isinstance(retries, int) or not 0 <= retries <= 100:
-        raise ConfigError(f"retries = {retries!r}: allowed 0..100")
+    check_retries(retries)
     scattered = {}
     for j in jobs:
         if isinstance(j.lib, LibraryBundle) and j.lib.digest not in scattered:

@@ -28,6 +28,9 @@ def test_help_lists_every_subcommand():
     (("plan", "--tf", "-1", "--out", "/tmp/x.json"), ["--tf", "(0, 1000]"]),
     (("experiment", "no-such-scenario"), ["no such file", "paper-sim"]),
     (("build", "--config", "/no/such.yaml"), ["no such file"]),
+    (("experiment", "--scheduler", "local:0"), ["local:N", "256"]),
+    (("experiment", "--retries", "-1"), ["retries", "[0, 100]"]),
+    (("sweep", "--grid", "t_f=[-1]"), ["t_f", "(0, 1000]"]),
 ])
 def test_bad_arguments_exit_2_in_one_line(args, words):
     r = _cli(*args)

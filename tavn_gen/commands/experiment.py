@@ -39,6 +39,14 @@ def add_cluster_arguments(p) -> None:
                         "(compiled there) or let each worker generate them from the config")
 
 
+def check_cluster_arguments(args) -> None:
+    """ConfigError (exit 2) for a bad --scheduler local:N or --retries, before any flight."""
+    from ..cluster import check_retries, parse_local
+    if args.scheduler is not None:
+        parse_local(args.scheduler)
+    check_retries(args.retries)
+
+
 def run(args) -> int:
     from ..config import load_config
     from ..experiment import run_experiment, write_results
@@ -46,6 +54,7 @@ def run(args) -> int:
     from ..report import experiment_figures, format_replan_table, format_tables, replan_figures
     from ..scenario import load_scenario
     hz = [0.0] + [check_replan_hz(h) for h in (args.replan or [])]   # ConfigError: exit 2
+    check_cluster_arguments(args)
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
     out = args.out or f"results/{sc.name}"

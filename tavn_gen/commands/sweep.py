@@ -27,6 +27,8 @@ def run(args) -> int:
     from ..config import ConfigError, load_config
     from ..scenario import load_scenario
     from ..sweep import format_summary, parse_axis, run_sweep, sweep_figure, write_csv
+    from .experiment import check_cluster_arguments
+    check_cluster_arguments(args)
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
     if not args.grid:
