@@ -20,6 +20,9 @@ def add_arguments(p):
     p.add_argument("--random", type=int, default=0, metavar="N",
                    help="planner: also solve N random problems with C and IPOPT and report "
                         "how often they agree (default 0)")
+    p.add_argument("--image-weight", type=float, default=None, metavar="W",
+                   help="tracker: also time the perception-aware tracker (tracker.image_weight "
+                        "= W, a target in view) on the same flight, against the plain one")
 
 
 def run(args) -> int:
@@ -39,6 +42,9 @@ def run(args) -> int:
         if args.target != "tracker":
             raise ConfigError("--long: only for 'bench tracker'")
         args.steps = max(args.steps, 100_000)
+    w = getattr(args, "image_weight", None)
+    if w is not None and not (0.0 < w <= 1e6):
+        raise ConfigError(f"--image-weight = {w}: allowed (0, 1000000]")
     name = f"tavn_gen.bench_{args.target}"
     try:
         mod = importlib.import_module(name)

@@ -46,6 +46,14 @@ def add_cluster_arguments(p) -> None:
                         "(compiled there) or let each worker generate them from the config")
 
 
+def check_cluster_arguments(args) -> None:
+    """ConfigError (exit 2) for a bad --scheduler local:N or --retries, before any flight."""
+    from ..cluster import check_retries, parse_local
+    if args.scheduler is not None:
+        parse_local(args.scheduler)
+    check_retries(args.retries)
+
+
 def run(args) -> int:
     from ..config import load_config
     from ..experiment import run_experiment, write_results
@@ -61,6 +69,7 @@ def run(args) -> int:
         args.tf = [check_tf("--tf", t) for t in args.tf]
     if args.out is not None:
         check_out_dir("--out", args.out)
+    check_cluster_arguments(args)
     cfg = load_config(args.config)
     cfg.require("plant", "`tavn-gen experiment`")
     cfg.require("sensors", "`tavn-gen experiment`")
