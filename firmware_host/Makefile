@@ -11,7 +11,8 @@ GEN    ?= ../generated/neo
 CC     ?= cc
 AR     ?= ar
 SIZE   ?= size
-PYTHON ?= python3
+# a python with pymavlink (the runner's MAVLink headers): the project's .venv, else python3
+PYTHON ?= $(if $(wildcard $(CURDIR)/../.venv/bin/python),$(CURDIR)/../.venv/bin/python,python3)
 CFLAGS ?= -std=c99 -O2 -fno-math-errno -Wall -Wextra -Wpedantic
 OUT    ?= build
 

@@ -138,7 +138,7 @@ def test_huge_file_is_refused_before_parsing(tmp_path):
 
 def test_non_utf8_file_is_one_line_exit_2(tmp_path):
     f = tmp_path / "latin1.yaml"
-    f.write_bytes(_neo_text().replace("name: neo", "name: n\xe9o").encode("latin-1"))
+    f.write_bytes(_neo_text().encode().replace(b"name: neo", b"name: n\xe9o"))   # latin-1 é
     _one_line_exit_2(_cli("config", "show", "--config", str(f)), "not UTF-8", "latin1.yaml")
     _one_line_exit_2(_cli("fly", "--scenario", str(f)), "not UTF-8")
 
