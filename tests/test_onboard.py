@@ -6,6 +6,7 @@ input (NaN, Inf, NULL, an uninitialised struct) at every entry point."""
 import ctypes
 import math
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +29,7 @@ FACING = -1.571592653589793
 X0 = np.array([8.0, -12.0, 14.0, 0.0, 0.0, 1.918, 0.0, 0.0, 0.0])
 VIEW = np.array([0.0, 0.0, 4.0])
 D = ctypes.POINTER(ctypes.c_double)
+FIRMWARE = str(Path(__file__).resolve().parents[1] / "firmware_host")
 
 
 @pytest.fixture
@@ -436,7 +438,7 @@ def test_nonfinite_plant_state_never_reaches_the_command(cfg, cam, onb):
 
 # ------------------------------------------------------------------ builds
 def test_firmware_makefile_builds_warning_free(neo_build, tmp_path):
-    r = subprocess.run(["make", "-C", "firmware_host", f"GEN={neo_build}", f"OUT={tmp_path}",
+    r = subprocess.run(["make", "-C", FIRMWARE, f"GEN={neo_build}", f"OUT={tmp_path}",
                         "CFLAGS=-std=c99 -O2 -Wall -Wextra -Wpedantic -Werror"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -448,9 +450,8 @@ def test_firmware_makefile_builds_warning_free(neo_build, tmp_path):
 
 def test_generated_core_is_the_firmware_source(neo_build):
     """One source of truth: the generated folder's core is firmware_host's (prefix tavn)."""
-    from pathlib import Path
     for name in ("tavn_onboard.c", "tavn_onboard.h"):
-        assert (neo_build / name).read_text() == (Path("firmware_host") / name).read_text()
+        assert (neo_build / name).read_text() == (Path(FIRMWARE) / name).read_text()
 
 
 # ------------------------------------------------------------------ the hand-over
@@ -532,7 +533,7 @@ def test_firmware_makefile_with_another_prefix(tmp_path):
     gen = tmp_path / "gen"
     codegen.generate(from_dict(d), gen)
     out = tmp_path / "out"
-    r = subprocess.run(["make", "-C", "firmware_host", f"GEN={gen}", f"OUT={out}",
+    r = subprocess.run(["make", "-C", FIRMWARE, f"GEN={gen}", f"OUT={out}",
                         "CFLAGS=-std=c99 -O1 -Wall -Wextra -Wpedantic -Werror"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
