@@ -14,6 +14,7 @@
 #define MAGIC 0x6f6e6264
 #define PI (0.5 * TAVN_TWO_PI)
 #define TIME_EPS 1e-9
+#define MIN_HORIZON 1e-3   /* s: the shortest re-plan horizon */
 
 /* ------------------------------------------------------------------ small helpers */
 static double round_half(double v) { return floor(v + 0.5); }
@@ -499,8 +500,9 @@ int tavn_onboard_plan_begin(tavn_onboard *o, double t, int *due)
             o->next_replan = o->t_start + o->n_replan / o->replan_hz;
         }
         T = o->t_start + o->t_f - t;
-        kind = T >= TAVN_ONBOARD_REPLAN_MIN_REMAINING - TIME_EPS ? TAVN_ONBOARD_PLAN_SOLVE
-                                                                 : TAVN_ONBOARD_PLAN_GOAL;
+        /* re-plan while enough time remains (and never over a vanishing horizon) */
+        kind = T >= TAVN_ONBOARD_REPLAN_MIN_REMAINING - TIME_EPS && T > MIN_HORIZON
+                   ? TAVN_ONBOARD_PLAN_SOLVE : TAVN_ONBOARD_PLAN_GOAL;
     } else {
         o->t_start = t;
         o->n_replan = 1;
