@@ -11,7 +11,8 @@ GEN    ?= ../generated/neo
 CC     ?= cc
 AR     ?= ar
 SIZE   ?= size
-PYTHON ?= python3
+# the project's .venv when there is one (it has pymavlink, for runner.mk's mavgen)
+PYTHON ?= $(if $(wildcard $(CURDIR)/../.venv/bin/python),$(CURDIR)/../.venv/bin/python,python3)
 CFLAGS ?= -std=c99 -O2 -fno-math-errno -Wall -Wextra -Wpedantic
 OUT    ?= build
 

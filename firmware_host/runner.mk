@@ -3,10 +3,9 @@
 #
 # The MAVLink C headers are generated at build time by pymavlink's mavgen from the
 # common.xml that ships inside the pymavlink package (nothing is downloaded, nothing
-# generated is committed): $(OUT)/mavlink/.  PYTHON must have pymavlink (default: the
-# project's .venv, else python3).  tavn_runner.c calls the core, so it is copied with the
+# generated is committed): $(OUT)/mavlink/.  PYTHON (the Makefile's: the project's .venv,
+# else python3) must have pymavlink.  tavn_runner.c calls the core, so it is copied with the
 # output folder's prefix substituted, like the core itself.
-PYTHON ?= $(if $(wildcard $(CURDIR)/../.venv/bin/python),$(CURDIR)/../.venv/bin/python,python3)
 MAVLINK_DIR   = $(OUT)/mavlink
 MAVLINK_STAMP = $(MAVLINK_DIR)/common/mavlink.h
 RUNNER_MODS   = runner_parse runner_frames runner_thrust runner_stats runner_transport runner_inputs
