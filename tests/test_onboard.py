@@ -6,6 +6,7 @@ input (NaN, Inf, NULL, an uninitialised struct) at every entry point."""
 import ctypes
 import math
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +29,7 @@ FACING = -1.571592653589793
 X0 = np.array([8.0, -12.0, 14.0, 0.0, 0.0, 1.918, 0.0, 0.0, 0.0])
 VIEW = np.array([0.0, 0.0, 4.0])
 D = ctypes.POINTER(ctypes.c_double)
+FIRMWARE = str(Path(__file__).resolve().parents[1] / "firmware_host")
 
 
 @pytest.fixture
@@ -302,6 +304,7 @@ def test_mode_transitions(cfg, cam, onb):
     assert st == 0 and mode(onb) == "hold_goal" and s["last_reason"] == 5
     assert s["startups"] == n_startups + 1 and in_bounds(cfg, u)
     assert s["mode_entries"][4] == 1 and s["mode_ticks"][4] == 2
+    assert s["ticks_off_rate"] == 2            # t = 0 ticked twice, the jump to the stale tick
     # a new mission -> hold the start again, waiting for a plan
     assert onb.set_mission(ONBOARD_PBVS, 5.0, 0.0) == 0
     assert mode(onb) == "hold_start" and onb.stats()["last_reason"] == 6
@@ -375,6 +378,11 @@ def test_bad_input_at_every_entry_point(cfg, cam, onb):
         ("target", [(o, nan, None, None, None, None)]),
         ("goal", [(o, None, _dp([0, 0, 0]), 0.0, 0.0, _dp(np.zeros(9))),
                   (o, _dp(TAG), _dp([0, 0, 0]), nan, 0.0, _dp(np.zeros(9)))]),
+        ("stats_get", [(None, ctypes.byref(onb.Stats()))]),
+        ("plan_info_get", [(None, ctypes.byref(onb.PlanInfo()))]),
+        ("plan_node", [(o, -1, None, None, None, None), (o, 99, None, None, None, None),
+                       (o, 0, None, None, None, None), (None, 0, None, None, None, None)]),
+        ("last_reference", [(None, None, None, None)]),
     ]:
         for a in args:
             s = onb.call_raw(call, *a)
@@ -430,7 +438,7 @@ def test_nonfinite_plant_state_never_reaches_the_command(cfg, cam, onb):
 
 # ------------------------------------------------------------------ builds
 def test_firmware_makefile_builds_warning_free(neo_build, tmp_path):
-    r = subprocess.run(["make", "-C", "firmware_host", f"GEN={neo_build}", f"OUT={tmp_path}",
+    r = subprocess.run(["make", "-C", FIRMWARE, f"GEN={neo_build}", f"OUT={tmp_path}",
                         "CFLAGS=-std=c99 -O2 -Wall -Wextra -Wpedantic -Werror"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -442,9 +450,8 @@ def test_firmware_makefile_builds_warning_free(neo_build, tmp_path):
 
 def test_generated_core_is_the_firmware_source(neo_build):
     """One source of truth: the generated folder's core is firmware_host's (prefix tavn)."""
-    from pathlib import Path
     for name in ("tavn_onboard.c", "tavn_onboard.h"):
-        assert (neo_build / name).read_text() == (Path("firmware_host") / name).read_text()
+        assert (neo_build / name).read_text() == (Path(FIRMWARE) / name).read_text()
 
 
 # ------------------------------------------------------------------ the hand-over
@@ -526,7 +533,7 @@ def test_firmware_makefile_with_another_prefix(tmp_path):
     gen = tmp_path / "gen"
     codegen.generate(from_dict(d), gen)
     out = tmp_path / "out"
-    r = subprocess.run(["make", "-C", "firmware_host", f"GEN={gen}", f"OUT={out}",
+    r = subprocess.run(["make", "-C", FIRMWARE, f"GEN={gen}", f"OUT={out}",
                         "CFLAGS=-std=c99 -O1 -Wall -Wextra -Wpedantic -Werror"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
