@@ -61,3 +61,13 @@ def test_experiment_cli_through_the_runner(runner_exe, tmp_path, capsys, monkeyp
         assert (rp["method"], rp["t_f"]) == (ri["method"], ri["t_f"])
         for k in ("avg_px", "max_px"):
             assert abs(rp[k] - ri[k]) <= 0.02 * ri[k], (k, rp[k], ri[k])
+
+
+def test_wall_clock_flight_reaches_the_goal(runner_exe, cfg):
+    """The real-time path: the runner on its own clock, the plant sending at 100 Hz."""
+    sc = load_scenario("paper-sim")
+    b = sil.fly_process(cfg, sc, "pbvs", 5.1, seed=4, exe=runner_exe, lockstep=False)
+    r = b.metrics["runner"]
+    assert r["clock"] == "wall" and r["missions"] == 1 and r["plans_made"] == 1
+    assert abs(r["ticks"] - b.t.size) <= 0.05 * b.t.size          # 100 Hz on both sides
+    assert b.metrics["final_pos_err"] < 0.2 and b.metrics["mask_errors"] == 0
