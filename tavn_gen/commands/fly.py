@@ -71,8 +71,9 @@ def run(args) -> int:
     m = res.metrics
     print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
-          f"{res.wall_s:.2f} s wall (plan: {res.plan_info['solver']}, "
-          f"{res.plan_info['solve_time_s'] * 1e3:.0f} ms)")
+          f"{res.wall_s:.2f} s wall (plan: {res.plan_info['solver']}"
+          + (f", {res.plan_info['solve_time_s'] * 1e3:.0f} ms)"
+             if math.isfinite(res.plan_info['solve_time_s']) else ")"))
     print(f"  pixel error (to p_i = {res.p_i.round(1).tolist()}) over [0, t_f]: "
           f"avg {m['avg_px']:.1f} px, max {m['max_px']:.1f} px "
           f"(x {m['avg_px_x']:.1f}, y {m['avg_px_y']:.1f}); in view {100 * m['in_view_frac']:.1f}% "
