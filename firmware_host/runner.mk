@@ -39,3 +39,17 @@ $(RUNNER_MAIN_O): $(RUNNER_MAIN_C) $(CORE_H) $(RUNNER_HDRS) $(MAVLINK_STAMP) $(w
 
 $(OUT)/tavn_runner: $(RUNNER_MAIN_O) $(RUNNER_OBJS) $(CORE_O) $(GEN_OBJS)
 	$(CC) $(CFLAGS) -o $@ $^ $(LDFLAGS) $(RUNNER_LDLIBS)
+
+# libFuzzer harness of the input path (clang; ASan + UBSan): make fuzz-parser [FUZZ_SECONDS=60]
+CLANG ?= clang
+FUZZ_SECONDS ?= 60
+FUZZ_SAN = -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
+.PHONY: fuzz-parser
+$(OUT)/fuzz_runner_parser: fuzz_runner_parser.c runner_parse.c runner_inputs.c runner_frames.c $(RUNNER_HDRS) $(MAVLINK_STAMP)
+	$(CLANG) -std=c99 -O1 -g $(FUZZ_SAN) $(RUNNER_CFLAGS) -I. fuzz_runner_parser.c runner_parse.c runner_inputs.c runner_frames.c -lm -o $@
+
+fuzz-parser: $(OUT)/fuzz_runner_parser
+	@mkdir -p $(OUT)/fuzz-corpus
+	$(PYTHON) fuzz_seeds.py $(OUT)/fuzz-seeds
+	$(OUT)/fuzz_runner_parser -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 \
+	    $(OUT)/fuzz-corpus $(OUT)/fuzz-seeds
