@@ -264,6 +264,11 @@ def _fly_modes(runner_exe, cfg, schedule, args=()):
 def test_no_mission_unless_offboard_and_armed(runner_exe, cfg, c01):
     msgs, st, _ = _fly_modes(runner_exe, cfg, [(1.5, False, True)])   # armed, position mode
     check_output(msgs, cfg, c01)                 # and no COMMAND_LONG: it never arms or switches
+    mav = sil.mavlink_dialect()
+    hbs = [m for m in msgs if m.get_type() == "HEARTBEAT"]      # 1 Hz, as an onboard controller
+    assert len(hbs) == 2 and all(m.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
+                                 and m.get_srcComponent() == mav.MAV_COMP_ID_ONBOARD_COMPUTER
+                                 for m in hbs)
     assert st["missions"] == 0 and st["plans_due"] == 0 and st["mode_s"]["mission"] == 0
     assert st["detections_accepted"] >= 10 and st["final_mode"] == "hold_start"
     msgs, st, _ = _fly_modes(runner_exe, cfg, [(1.5, True, False)])   # offboard, disarmed
