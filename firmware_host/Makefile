@@ -11,7 +11,7 @@ GEN    ?= ../generated/neo
 CC     ?= cc
 AR     ?= ar
 SIZE   ?= size
-# a python with pymavlink (the runner's MAVLink headers): the project's .venv, else python3
+# the project's .venv when there is one (it has pymavlink, for runner.mk's mavgen)
 PYTHON ?= $(if $(wildcard $(CURDIR)/../.venv/bin/python),$(CURDIR)/../.venv/bin/python,python3)
 CFLAGS ?= -std=c99 -O2 -fno-math-errno -Wall -Wextra -Wpedantic
 OUT    ?= build

@@ -3,10 +3,9 @@
 #
 # The MAVLink C headers are generated at build time by pymavlink's mavgen from the
 # common.xml that ships inside the pymavlink package (nothing is downloaded, nothing
-# generated is committed): $(OUT)/mavlink/.  PYTHON must have pymavlink (default: the
-# project's .venv, else python3).  tavn_runner.c calls the core, so it is copied with the
+# generated is committed): $(OUT)/mavlink/.  PYTHON (the Makefile's: the project's .venv,
+# else python3) must have pymavlink.  tavn_runner.c calls the core, so it is copied with the
 # output folder's prefix substituted, like the core itself.
-PYTHON ?= $(if $(wildcard $(CURDIR)/../.venv/bin/python),$(CURDIR)/../.venv/bin/python,python3)
 MAVLINK_DIR   = $(OUT)/mavlink
 MAVLINK_STAMP = $(MAVLINK_DIR)/common/mavlink.h
 RUNNER_MODS   = runner_parse runner_frames runner_thrust runner_stats runner_transport runner_inputs
@@ -40,3 +39,17 @@ $(RUNNER_MAIN_O): $(RUNNER_MAIN_C) $(CORE_H) $(RUNNER_HDRS) $(MAVLINK_STAMP) $(w
 
 $(OUT)/tavn_runner: $(RUNNER_MAIN_O) $(RUNNER_OBJS) $(CORE_O) $(GEN_OBJS)
 	$(CC) $(CFLAGS) -o $@ $^ $(LDFLAGS) $(RUNNER_LDLIBS)
+
+# libFuzzer harness of the input path (clang; ASan + UBSan): make fuzz-parser [FUZZ_SECONDS=60]
+CLANG ?= clang
+FUZZ_SECONDS ?= 60
+FUZZ_SAN = -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
+.PHONY: fuzz-parser
+$(OUT)/fuzz_runner_parser: fuzz_runner_parser.c runner_parse.c runner_inputs.c runner_frames.c $(RUNNER_HDRS) $(MAVLINK_STAMP)
+	$(CLANG) -std=c99 -O1 -g $(FUZZ_SAN) $(RUNNER_CFLAGS) -I. fuzz_runner_parser.c runner_parse.c runner_inputs.c runner_frames.c -lm -o $@
+
+fuzz-parser: $(OUT)/fuzz_runner_parser
+	@mkdir -p $(OUT)/fuzz-corpus
+	$(PYTHON) fuzz_seeds.py $(OUT)/fuzz-seeds
+	$(OUT)/fuzz_runner_parser -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 \
+	    $(OUT)/fuzz-corpus $(OUT)/fuzz-seeds
