@@ -113,8 +113,9 @@ def _ros_messages(store, fl, mass):
         yield ns, "/neo/command/roll_pitch_yawrate_thrust", "mav_msgs/msg/RollPitchYawrateThrust", c
 
 
-def write_bag(path, fl, mass, ros1=False, extra_odom_topic=None):
-    """A ROS 2 bag folder (sqlite3, rosbag2 v9) or a ROS 1 ``.bag`` via rosbags."""
+def write_bag(path, fl, mass, ros1=False, extra_odom_topic=None, mcap=False):
+    """A ROS 2 bag folder (rosbag2 v9, sqlite3 or ``mcap`` storage) or a ROS 1 ``.bag``
+    via rosbags."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     from tavn_gen.logs import MAV_MSGS_RPYT
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
@@ -124,8 +125,9 @@ def write_bag(path, fl, mass, ros1=False, extra_odom_topic=None):
         w = Writer(path)
         ser = store.serialize_ros1
     else:
-        from rosbags.rosbag2 import Writer
-        w = Writer(path, version=9)
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        w = Writer(path, version=9,
+                   storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
         ser = store.serialize_cdr
     conns = {}
     with w:

@@ -33,6 +33,8 @@ def logs(tmp_path_factory, neo, plant_flight):
     d = tmp_path_factory.mktemp("logs")
     return {"ulog": logsynth.write_ulog(d / "flight.ulg", plant_flight),
             "ros2": logsynth.write_bag(d / "flight_ros2", plant_flight, neo.plant.mass),
+            "ros2_mcap": logsynth.write_bag(d / "flight_mcap", plant_flight, neo.plant.mass,
+                                            mcap=True),
             "ros1": logsynth.write_bag(d / "flight.bag", plant_flight, neo.plant.mass, ros1=True),
             "csv": logsynth.write_csv(d / "flight.csv", plant_flight)}
 
@@ -101,7 +103,7 @@ def test_model_plant_csv_recovers_known_parameters(tmp_path, neo):
     assert r.yaw.r2_model > 0.999
 
 
-@pytest.mark.parametrize("kind", ["ulog", "ros2", "ros1", "csv"])
+@pytest.mark.parametrize("kind", ["ulog", "ros2", "ros2_mcap", "ros1", "csv"])
 def test_plant_logs_recover_the_plant(kind, logs, neo):
     """Every format read back from the NEO plant's step flight gives the plant's
     identified model (neo.yaml's model: block, from `tavn-gen identify`) within τ 1%,
