@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import reprlib
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
@@ -30,6 +31,37 @@ class ConfigError(ValueError):
 
 
 INF = math.inf
+
+# The final times t_f the planner accepts (s).  Below PLANNER_TF_MIN the stage length
+# t_f/N and its inverse leave the range where the dynamics and 1/t_f are well scaled;
+# above PLANNER_TF_MAX the C planner does not converge on the paper's problem within
+# its iteration limit (paper-sim, cold: 50 s in 17 SQP iterations, 60 s in 31-38, 65 s
+# line search, 70-150 s SQP limit, 300 s line search, >= 500 s QP singular).
+PLANNER_TF_MIN = 0.01
+PLANNER_TF_MAX = 50.0
+
+# Caps on a YAML file before it is turned into Python objects: a config or scenario is a
+# few kB; these refuse alias bombs, pathological nesting and huge files in milliseconds.
+YAML_MAX_BYTES = 1_000_000        # file size
+YAML_MAX_DEPTH = 32               # nesting of mappings and lists
+YAML_MAX_NODES = 100_000          # values after alias expansion
+MESSAGE_VALUE_CHARS = 80          # a value shown in an error message is cut to this
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 3, 12, 12, 8
+_REPR.maxstring, _REPR.maxother = 60, 60
+
+
+def show(value) -> str:
+    """A bounded repr of ``value`` for an error message (cost and length independent of
+    the value's size: a shared-alias "bomb" or a megabyte list stays one short line)."""
+    return cut(_REPR.repr(value))
+
+
+def cut(text) -> str:
+    """``text`` on one line, at most MESSAGE_VALUE_CHARS characters."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= MESSAGE_VALUE_CHARS else text[:MESSAGE_VALUE_CHARS - 3] + "..."
 
 
 def _f(lo=-INF, hi=INF, lo_open=False, hi_open=False, length=None, doc=""):
@@ -201,6 +233,38 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class OnboardConfig:
+    """The onboard core (``firmware_host/tavn_onboard``): rates, timeouts, target filter,
+    desired view and safe hover; generated into ``<prefix>_onboard_params.h``."""
+    control_hz: typing.Optional[float] = _opt(None, lo=0.0, hi=1e4, lo_open=True,
+                                             doc="tick rate (Hz); must be 1/observer.dt "
+                                                 "(absent: 1/observer.dt)")
+    state_timeout: float = _opt(0.1, lo=0.0, hi=10.0, lo_open=True,
+                                doc="state older than this (s) at a tick: safe mode")
+    replan_hz: float = _opt(0.0, lo=0.0, hi=20.0,
+                            doc="default re-plan rate (Hz) for a runner (0 = plan once)")
+    replan_hz_max: float = _opt(20.0, lo=0.0, hi=100.0, lo_open=True,
+                                doc="largest re-plan rate set_mission accepts (Hz)")
+    replan_min_remaining: float = _opt(1.0, lo=0.0, hi=1000.0,
+                                       doc="no re-plan when less than this remains (s)")
+    init_iterations: int = _opt(10, lo=0, hi=1000,
+                                doc="RTI iterations at start-up (first tick of a mode)")
+    meas_std: tuple = _opt((0.1, 0.1, 0.05, 0.02), lo=0.0, hi=100.0, lo_open=True, length=4,
+                           doc="default detection std: x, y, z (m), facing yaw (rad)")
+    accel_std: float = _opt(0.05, lo=0.0, hi=100.0,
+                            doc="target filter: white acceleration std (m/s^2/sqrt(Hz))")
+    yaw_accel_std: float = _opt(0.01, lo=0.0, hi=100.0,
+                                doc="target filter: yaw acceleration std (rad/s^2/sqrt(Hz))")
+    rate_prior_std: tuple = _opt((1.0, 1.0, 1.0, 0.1), lo=0.0, hi=100.0, lo_open=True,
+                                 length=4, doc="prior std of the target's rates (m/s, rad/s)")
+    desired_view: tuple = _opt((0.0, 0.0, 4.0), lo=-1e3, hi=1e3, length=3,
+                               doc="d_T^C (m) of the eq. 3 goal, z > 0")
+    safe_thrust: typing.Optional[float] = _opt(None, lo=0.0, hi=1e3, lo_open=True,
+                                              doc="safe-mode thrust (m/s^2, level attitude);"
+                                                  " absent: model.g")
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole vehicle description; see ``tavn_gen/configs/neo.yaml``."""
     name: str
@@ -211,6 +275,7 @@ class Config:
     tracker: TrackerConfig
     planner: PlannerConfig
     observer: ObserverConfig
+    onboard: OnboardConfig = field(default_factory=OnboardConfig)
     # Host simulation only (optional; generated code does not depend on them):
     plant: typing.Optional[PlantConfig] = None
     sensors: typing.Optional[SensorConfig] = None
@@ -270,7 +335,7 @@ HOST_ONLY = ("plant", "sensors")
 _NESTED = {"attitude": AttitudeGains}
 _TOP = {"model": ModelConfig, "limits": LimitsConfig, "camera": CameraConfig,
         "tracker": TrackerConfig, "planner": PlannerConfig, "plant": PlantConfig,
-        "sensors": SensorConfig, "observer": ObserverConfig}
+        "sensors": SensorConfig, "observer": ObserverConfig, "onboard": OnboardConfig}
 
 
 def _range_text(md) -> str:
@@ -282,16 +347,16 @@ def _range_text(md) -> str:
 
 def _check_number(path, value, kind, md):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{path}: expected a number, got {value!r}")
+        raise ConfigError(f"{path}: expected a number, got {show(value)}")
     if kind is int and not (isinstance(value, int) or float(value).is_integer()):
-        raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        raise ConfigError(f"{path}: expected an integer, got {show(value)}")
     v = int(value) if kind is int else float(value)
     if not math.isfinite(v):
-        raise ConfigError(f"{path}: must be finite, got {value!r}")
+        raise ConfigError(f"{path}: must be finite, got {show(value)}")
     lo, hi = md["lo"], md["hi"]
     bad = (v < lo or v > hi or (md["lo_open"] and v == lo) or (md["hi_open"] and v == hi))
     if bad:
-        raise ConfigError(f"{path} = {value!r} is out of range; allowed {_range_text(md)}")
+        raise ConfigError(f"{path} = {show(value)} is out of range; allowed {_range_text(md)}")
     return v
 
 
@@ -308,29 +373,30 @@ def _check_list(path, value, md, kind=float):
         return tuple(_build(RotorConfig, r, f"{path}[{i}]") for i, r in enumerate(value))
     if isinstance(shape, int):
         if not isinstance(value, (list, tuple)) or len(value) != shape:
-            raise ConfigError(f"{path}: expected a list of {shape} numbers, got {value!r}")
+            raise ConfigError(f"{path}: expected a list of {shape} numbers, got {show(value)}")
         return tuple(_check_number(f"{path}[{i}]", v, kind, md) for i, v in enumerate(value))
     rows, cols = shape
     if not isinstance(value, (list, tuple)) or len(value) != rows:
-        raise ConfigError(f"{path}: expected a {rows}x{cols} matrix (list of rows), got {value!r}")
+        raise ConfigError(f"{path}: expected a {rows}x{cols} matrix (list of rows), got {show(value)}")
     return tuple(_check_list(f"{path}[{i}]", r, dict(md, length=cols)) for i, r in enumerate(value))
 
 
 def _build(cls, data, path):
     if not isinstance(data, dict):
-        shown = repr(data)
-        shown = shown if len(shown) <= 80 else shown[:77] + "..."
-        raise ConfigError(f"{path or 'top level'}: expected a mapping of keys, got {shown}")
+        raise ConfigError(f"{path or 'top level'}: expected a mapping of keys, got {show(data)}")
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.name != "source"]
     names = {f.name for f in fields}
-    unknown = sorted(set(data) - names)
+    unknown = sorted((k for k in data if k not in names), key=str)
     if unknown:
-        raise ConfigError(f"{path}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
+        raise ConfigError(f"{path}.{cut(unknown[0])}: unknown key (allowed: {', '.join(sorted(names))})")
     out = {}
     for f in fields:
         p = f"{path}.{f.name}" if path else f.name
         if f.name not in data:
+            if f.default_factory is not dataclasses.MISSING:
+                out[f.name] = f.default_factory()
+                continue
             if f.default is not dataclasses.MISSING and f.name not in _NESTED:
                 out[f.name] = f.default
                 continue
@@ -345,7 +411,7 @@ def _build(cls, data, path):
                 out[f.name] = None
                 continue
             if not isinstance(v, str) or not v:
-                raise ConfigError(f"{p}: expected a non-empty string, got {v!r}")
+                raise ConfigError(f"{p}: expected a non-empty string, got {show(v)}")
             out[f.name] = v
         elif f.metadata.get("length") is not None:
             if v is None and f.default is None:
@@ -353,10 +419,9 @@ def _build(cls, data, path):
             else:
                 kind = int if f.name in ("rotor_directions", "direction") else float
                 out[f.name] = _check_list(p, v, f.metadata, kind)
+        elif v is None and f.default is None:
+            out[f.name] = None
         else:
-            if v is None and f.default is None:
-                out[f.name] = None
-                continue
             out[f.name] = _check_number(p, v, int if hint is int else float, f.metadata)
     return cls(**out)
 
@@ -364,10 +429,10 @@ def _build(cls, data, path):
 def _validate(cfg: Config) -> None:
     import re
     if not re.fullmatch(r"[a-z][a-z0-9_]{0,15}", cfg.prefix):
-        raise ConfigError(f"prefix = {cfg.prefix!r}: must match [a-z][a-z0-9_]{{0,15}} "
+        raise ConfigError(f"prefix = {show(cfg.prefix)}: must match [a-z][a-z0-9_]{{0,15}} "
                           "(a C identifier prefix)")
     if not re.fullmatch(r"[A-Za-z0-9_\-]{1,64}", cfg.name):
-        raise ConfigError(f"name = {cfg.name!r}: allowed characters are letters, digits, _ and -")
+        raise ConfigError(f"name = {show(cfg.name)}: allowed characters are letters, digits, _ and -")
     for i, (lo, hi) in enumerate(zip(cfg.limits.u_min, cfg.limits.u_max)):
         if not lo < hi:
             raise ConfigError(f"limits.u_min[{i}] = {lo!r} must be < limits.u_max[{i}] = {hi!r}")
@@ -382,6 +447,7 @@ def _validate(cfg: Config) -> None:
     if err > 1e-6 or abs(np.linalg.det(R) - 1.0) > 1e-6:
         raise ConfigError(f"camera.R_bc = {R.tolist()}: must be a rotation matrix "
                           f"(orthonormal, det +1 within 1e-6; |RᵀR - I| = {err:.2e})")
+    _validate_onboard(cfg)
     if cfg.plant is not None:
         _validate_plant(cfg)
 
@@ -423,6 +489,23 @@ def _validate_plant(cfg: Config) -> None:
                           " (raise plant.k_f or plant.omega_max, or lower plant.mass)")
 
 
+def _validate_onboard(cfg: Config) -> None:
+    ob = cfg.onboard
+    if ob.control_hz is not None and abs(ob.control_hz * cfg.observer.dt - 1.0) > 1e-9:
+        raise ConfigError(f"onboard.control_hz = {ob.control_hz!r}: must be 1/observer.dt = "
+                          f"{1.0 / cfg.observer.dt:g} Hz (the core ticks at the observer's rate)")
+    if ob.replan_hz > ob.replan_hz_max:
+        raise ConfigError(f"onboard.replan_hz = {ob.replan_hz!r} is out of range; allowed "
+                          f"[0, {ob.replan_hz_max:g}] (onboard.replan_hz_max)")
+    if not ob.desired_view[2] > 0.0:
+        raise ConfigError(f"onboard.desired_view[2] = {ob.desired_view[2]!r} is out of range; "
+                          "allowed (0, 1000] m (in front of the camera)")
+    st = cfg.model.g if ob.safe_thrust is None else ob.safe_thrust
+    if not cfg.limits.u_min[3] <= st <= cfg.limits.u_max[3]:
+        raise ConfigError(f"onboard.safe_thrust = {st!r} is out of range; allowed "
+                          f"[{cfg.limits.u_min[3]:g}, {cfg.limits.u_max[3]:g}] (limits, thrust)")
+
+
 def from_dict(data: dict, source: str = "<dict>") -> Config:
     """Build and validate a :class:`Config` from a plain mapping."""
     cfg = _build(Config, data, "")
@@ -437,6 +520,98 @@ def builtin_yaml_names(package: str) -> list[str]:
                   if p.name.endswith(".yaml"))
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with the caps above checked while composing (before any
+    Python object is built) and duplicate mapping keys refused."""
+
+    def __init__(self, stream, kind: str, source: str):
+        super().__init__(stream)
+        self._kind, self._source, self._depth = kind, source, 0
+
+    def _fail(self, what: str, mark=None):
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ConfigError(f"{self._kind} {self._source}: {what}{where}")
+
+    def compose_node(self, parent, index):
+        self._depth += 1
+        try:
+            if self._depth > YAML_MAX_DEPTH:
+                self._fail(f"nested deeper than {YAML_MAX_DEPTH} levels",
+                           self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def check_composed(self, root) -> None:
+        """Refuse duplicate keys (naming the key path) and more than YAML_MAX_NODES values
+        after alias expansion (a recursive alias counts as infinitely many)."""
+        sizes: dict = {}
+
+        def size(node, path):
+            key = id(node)
+            if key in sizes:
+                if sizes[key] is None:
+                    self._fail(f"{path or 'top level'}: recursive alias", node.start_mark)
+                return sizes[key]
+            sizes[key] = None
+            n = 1
+            if isinstance(node, yaml.MappingNode):
+                seen = set()
+                for k, v in node.value:
+                    name = k.value if isinstance(k, yaml.ScalarNode) else None
+                    kp = f"{path}.{name}" if path else str(name)
+                    if name is not None:
+                        if (k.tag, name) in seen:
+                            self._fail(f"{cut(kp)}: duplicate key", k.start_mark)
+                        seen.add((k.tag, name))
+                    n += size(k, kp) + size(v, kp)
+            elif isinstance(node, yaml.SequenceNode):
+                for i, v in enumerate(node.value):
+                    n += size(v, f"{path}[{i}]")
+            if n > YAML_MAX_NODES:
+                self._fail(f"{path or 'top level'}: more than {YAML_MAX_NODES} values "
+                           "(after expanding aliases)", node.start_mark)
+            sizes[key] = n
+            return n
+
+        size(root, "")
+
+
+def parse_yaml(text: str, kind: str, source: str):
+    """The YAML ``text`` as Python data, or :class:`ConfigError` (one line naming
+    ``kind`` and ``source``) for invalid YAML, a duplicate key, or text beyond the caps."""
+    if len(text) > YAML_MAX_BYTES:
+        raise ConfigError(f"{kind} {source}: {len(text)} characters; allowed at most "
+                          f"{YAML_MAX_BYTES}")
+    loader = _StrictLoader(text, kind, source)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            return None
+        loader.check_composed(root)
+        return loader.construct_document(root)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{kind} {source}: not valid YAML ({cut(e)})") from None
+    finally:
+        loader.dispose()
+
+
+def _read_text(p: Path, kind: str) -> str:
+    """The UTF-8 text of file ``p``; an unreadable or non-UTF-8 file is a ConfigError."""
+    try:
+        size = p.stat().st_size
+        if size > YAML_MAX_BYTES:
+            raise ConfigError(f"{kind} {p}: {size} bytes; allowed at most {YAML_MAX_BYTES}")
+        raw = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{kind} {p}: cannot read ({e.strerror or type(e).__name__})") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{kind} {p}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset "
+                          f"{e.start})") from None
+
+
 def read_yaml(name_or_path, package: str, kind: str) -> tuple[dict, str]:
     """(mapping, source) of a built-in YAML (by name, from ``package``) or of a file.
 
@@ -449,15 +624,11 @@ def read_yaml(name_or_path, package: str, kind: str) -> tuple[dict, str]:
         source = f"builtin:{name_or_path}"
     else:
         if not p.is_file():
-            raise ConfigError(f"{kind}: no such file {str(p)!r} (built-in {kind}s: "
+            raise ConfigError(f"{kind}: no such file {show(str(p))} (built-in {kind}s: "
                               f"{', '.join(names)})")
-        text = p.read_text()
+        text = _read_text(p, kind)
         source = str(p)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{kind} {source}: not valid YAML ({e})".replace("\n", " ")) from None
-    return data, source
+    return parse_yaml(text, kind, source), source
 
 
 def builtin_names() -> list[str]:

@@ -112,7 +112,7 @@ def test_load_from_file(tmp_path):
     ("start", [8, -12, 14, 2.0, 0, 0, 0, 0, 0], ["start[3]", "roll", "2.0"]),
     ("desired_view", [0.0, 0.0, -4.0], ["desired_view[2]", "-4.0", "(0, 1000]"]),
     ("t_f_values", [], ["t_f_values", "non-empty"]),
-    ("t_f_values", [5.0, 0.0], ["t_f_values[1]", "0.0", "(0, 1000]"]),
+    ("t_f_values", [5.0, 0.0], ["t_f_values[1]", "0.0", "[0.01, 50]"]),
     ("trials", 0, ["trials", "[1, 100000]"]),
     ("trials", 2.5, ["trials", "integer"]),
     ("extra_time", -1.0, ["extra_time", "-1.0", "[0, 1000]"]),
@@ -138,3 +138,11 @@ def test_validation_errors(path, value, words):
 def test_missing_file():
     with pytest.raises(ConfigError, match="no such file.*paper-sim"):
         load_scenario("/nonexistent/scen.yaml")
+
+
+def test_builtin_windy_is_paper_sim_in_wind():
+    w, p = load_scenario("windy"), load_scenario("paper-sim")
+    assert "windy" in builtin_names()
+    assert np.linalg.norm(w.wind.mean) == pytest.approx(2.0) and w.wind.gust_std == 1.0
+    assert (w.start, w.target, w.desired_view, w.detection_noise, w.t_f_values) == \
+        (p.start, p.target, p.desired_view, p.detection_noise, p.t_f_values)

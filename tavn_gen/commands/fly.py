@@ -12,7 +12,7 @@ def add_arguments(p) -> None:
     p.add_argument("--method", choices=("ovs", "pbvs"), default="ovs",
                    help="OVS plan (paper eq. 4) or PBVS interpolation (default: ovs)")
     p.add_argument("--tf", type=float, default=6.6, metavar="S",
-                   help="final time t_f of the manoeuvre in s (default: 6.6)")
+                   help="final time t_f of the manoeuvre in s, in [0.01, 50] (default: 6.6)")
     p.add_argument("--scenario", default="paper-sim", metavar="NAME|FILE",
                    help="built-in scenario name or scenario YAML (default: paper-sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of detection/sensor/gust noise")
@@ -20,6 +20,10 @@ def add_arguments(p) -> None:
                    help="online re-planning rate in Hz: a fresh detection, a constant-velocity "
                         "prediction of the target and a warm-started re-plan at that rate "
                         "(0 = plan once at the start, as the paper; default: 0)")
+    p.add_argument("--plan-latency", type=float, default=None, metavar="S",
+                   help="modelled planning latency: a plan is handed to the control loop this "
+                        "long after its detection, rounded up to whole ticks (default: one "
+                        "control period; 0 = idealised, planned before the tick)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>, "
                         "built when missing or stale)")
@@ -37,13 +41,22 @@ def run(args) -> int:
     from ..config import load_config
     from ..flight import check_replan_hz, fly
     from ..scenario import load_scenario
+    from .args import check_out_dir, check_out_file, check_seed, check_tf
     replan = check_replan_hz(args.replan)        # ConfigError: exit 2 before any work
+    args.tf = check_tf("--tf", args.tf)
+    check_seed(args.seed)
+    if args.json:
+        check_out_file("--json", args.json)
+    if args.log:
+        check_out_file("--log", args.log)
+    if args.plot:
+        check_out_dir("--plot", args.plot)
     cfg = load_config(args.config)
     cfg.require("plant", "`tavn-gen fly`")
     cfg.require("sensors", "`tavn-gen fly`")
     sc = load_scenario(args.scenario)
     res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
-              replan_hz=replan)
+              replan_hz=replan, plan_latency=args.plan_latency)
     m = res.metrics
     print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "

@@ -98,6 +98,9 @@ def run(args) -> int:
         from ..logs import CSV_DOC
         print(CSV_DOC)
         return 0
+    from .args import check_out_file
+    if args.write:
+        check_out_file("--write", args.write)       # before the identification flights
     cfg = load_config(args.config)
     if args.log is not None:
         from ..logs import LogError
