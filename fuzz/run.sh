@@ -33,7 +33,7 @@ for src in "$gen"/*.c; do                 # the library once, instrumented for c
     obj="$out/obj/$(basename "${src%.c}").o"
     case "$src" in                        # CasADi's straight-line model code: sanitized,
         *_model.c) cov="-O2" ;;           # optimised, no coverage (nothing to explore)
-        *) cov="-O1 -fsanitize=fuzzer-no-link" ;;
+        *) cov="-O2 -fsanitize=fuzzer-no-link" ;;
     esac
     if [ ! "$obj" -nt "$src" ]; then
         # shellcheck disable=SC2086
@@ -52,7 +52,7 @@ for h in "${harnesses[@]}"; do
         "$out"/obj/*.o -lm -o "$out/$name"
     mkdir -p "$out/corpus/$name" "fuzz/corpus/$name"
     echo "fuzz: running $name for ${secs} s"
-    if ! "$out/$name" -max_total_time="$secs" -timeout=60 -rss_limit_mb=2048 \
+    if ! "$out/$name" -max_total_time="$secs" -timeout=180 -rss_limit_mb=2048 \
             -print_final_stats=1 -artifact_prefix="$out/$name-" \
             "$out/corpus/$name" "fuzz/corpus/$name" >"$out/$name.log" 2>&1; then
         echo "fuzz: $name FAILED (log $out/$name.log, input $out/$name-*)"

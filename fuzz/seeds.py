@@ -43,6 +43,9 @@ def planner_seeds():
     yield "null_target", solve + bytes([0, 4]) + nominal(21) + nominal(1)
     yield "guess_then_solve", bytes([2, 0, 5]) + nominal(9) + plus(100) + nominal(3) + solve
     yield "long_tf", bytes([0, 0]) + nominal(21) + edge(12)
+    # found by the fuzzer: a target at (5.95, 1e-160, 0) ends at the SQP iteration limit
+    # after 2073 QP iterations (0.36-0.39 s natively): the planner's worst case class
+    yield "iteration_limit", bytes([0, 0]) + nominal(19) + bytes([4, 4, 12])
 
 
 def observer_seeds():
