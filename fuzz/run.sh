@@ -12,10 +12,11 @@
 # is linked with every GENERATED_DIR/*.c and with the sources named on an optional line
 #   /* fuzz-extra-sources: path/a.c path/b.c */
 # (their folders are added to the include path), and checks its invariants with abort().
+# FUZZ_ONLY=fuzz_<name> runs one harness, FUZZ_OUT=DIR builds elsewhere than build/fuzz.
 # Exit status: non-zero when a harness fails to build or finds a crash.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-harnesses=(fuzz/fuzz_*.c)
+harnesses=(fuzz/${FUZZ_ONLY:-fuzz_*}.c)    # FUZZ_ONLY=fuzz_tracker: one harness
 if [ "${1:-}" = "--budget" ]; then
     secs=$(( ${2:?--budget needs seconds} / ${#harnesses[@]} ))
     shift 2

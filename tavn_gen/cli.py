@@ -8,12 +8,13 @@ from .config import ConfigError, load_config
 
 _COMMANDS = {
     "config": "show the resolved, validated vehicle config",
-    "identify": "identify the controller model (tau, k, K_D) from plant step responses",
+    "identify": "identify the controller model (tau, k, K_D, thrust map) from plant step responses or a flight log (--log)",
     "build": "generate the standalone C tracker and planner (and --build to compile)",
     "plan": "compute an OVS or PBVS trajectory for a scenario",
     "fly": "fly one closed-loop simulation with the generated tracker",
     "experiment": "run the paper-sim experiment and print the paper's tables",
     "bench": "benchmark the generated C code against a peer solver",
+    "sweep": "fly experiment flights over a grid of scenario and config values",
 }
 
 
@@ -29,7 +30,8 @@ def _add_config(p):
 def _cmd_config(args) -> int:
     import yaml
     cfg = load_config(args.config)
-    print(f"# source: {cfg.source}\n# config_hash: {cfg.hash()}")
+    print(f"# source: {cfg.source}\n# config_hash: {cfg.hash()}\n"
+          f"# codegen_hash: {cfg.codegen_hash()} (what generated code depends on)")
     d = cfg.to_dict()
     d["derived"] = {"H": [float(h) for h in cfg.H.diagonal()]}
     print(yaml.safe_dump(d, sort_keys=False, default_flow_style=None), end="")
@@ -38,7 +40,7 @@ def _cmd_config(args) -> int:
 
 # Subcommands implemented in their own modules: tavn_gen.commands.<name> provides
 # add_arguments(parser) and run(args) -> exit code.
-_MODULES = ("identify", "build", "plan", "fly", "experiment", "bench")
+_MODULES = ("identify", "build", "plan", "fly", "experiment", "bench", "sweep")
 
 
 def _command_module(name):

@@ -149,13 +149,38 @@ class AttitudeGains:
     integrator_limit: float = _f(0.0, 100.0)
 
 
+#: Named multirotor frames: rotor azimuths (deg from body +x towards +y), first rotor
+#: ccw (+1) and the spin alternating around the frame.  "_x": a pair of arms straddles
+#: the body x axis; "_plus": one arm on it.
+FRAMES = {
+    "quad_x": (45.0, 135.0, -135.0, -45.0),
+    "quad_plus": (0.0, 90.0, 180.0, -90.0),
+    "hexa_x": (30.0, 90.0, 150.0, -150.0, -90.0, -30.0),
+    "hexa_plus": (0.0, 60.0, 120.0, 180.0, -120.0, -60.0),
+    "octo_x": (22.5, 67.5, 112.5, 157.5, -157.5, -112.5, -67.5, -22.5),
+    "octo_plus": (0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0),
+}
+MAX_ROTORS = 16
+
+
+@dataclass(frozen=True)
+class RotorConfig:
+    """One rotor of an explicit ``plant.rotors`` list (hub in the body x-y plane)."""
+    position: tuple = _f(-100.0, 100.0, length=2, doc="hub (x, y) in the body frame FLU (m)")
+    direction: int = _f(-1, 1, doc="+1 ccw, -1 cw seen from above")
+    k_f: typing.Optional[float] = _opt(None, lo=0.0, hi=1.0, lo_open=True,
+                                       doc="thrust constant (N/(rad/s)^2); default plant.k_f")
+    k_m: typing.Optional[float] = _opt(None, lo=0.0, hi=1.0,
+                                       doc="reaction torque per thrust (m); default plant.k_m")
+
+
 @dataclass(frozen=True)
 class PlantConfig:
+    """Reference plant.  The rotor layout is given by exactly one of ``frame`` (a name
+    in :data:`FRAMES`, with ``arm_length``), ``rotors`` (an explicit list) or
+    ``rotor_angles_deg`` + ``rotor_directions`` (with ``arm_length``)."""
     mass: float = _f(0.0, 1e4, lo_open=True)
     inertia: tuple = _f(0.0, 1e4, length=3, lo_open=True)
-    arm_length: float = _f(0.0, 100.0, lo_open=True)
-    rotor_angles_deg: tuple = _f(-360.0, 360.0, length=6)
-    rotor_directions: tuple = _f(-1, 1, length=6)
     k_f: float = _f(0.0, 1.0, lo_open=True)
     k_m: float = _f(0.0, 1.0)
     rotor_drag: float = _f(0.0, 1.0)
@@ -163,6 +188,26 @@ class PlantConfig:
     omega_max: float = _f(0.0, 1e5, lo_open=True)
     dt: float = _f(0.0, 0.01, lo_open=True)
     attitude: AttitudeGains = None  # type: ignore[assignment]
+    frame: typing.Optional[str] = _opt(None, doc="named frame: " + ", ".join(FRAMES))
+    arm_length: typing.Optional[float] = _opt(None, lo=0.0, hi=100.0, lo_open=True)
+    rotor_angles_deg: typing.Optional[tuple] = _opt(None, lo=-360.0, hi=360.0, length="var")
+    rotor_directions: typing.Optional[tuple] = _opt(None, lo=-1, hi=1, length="var")
+    rotors: typing.Optional[tuple] = _opt(None, length="rotors")
+
+    def rotor_list(self) -> tuple:
+        """The rotors as ((x, y), direction, k_f, k_m) tuples, whichever way given."""
+        if self.rotors is not None:
+            return tuple(((float(r.position[0]), float(r.position[1])), int(r.direction),
+                          self.k_f if r.k_f is None else r.k_f,
+                          self.k_m if r.k_m is None else r.k_m) for r in self.rotors)
+        if self.frame is not None:
+            angles = FRAMES[self.frame]
+            dirs = tuple(1 if i % 2 == 0 else -1 for i in range(len(angles)))
+        else:
+            angles, dirs = self.rotor_angles_deg, self.rotor_directions
+        a = np.radians(np.asarray(angles, float))
+        return tuple(((float(self.arm_length * math.cos(ai)), float(self.arm_length * math.sin(ai))),
+                      int(d), self.k_f, self.k_m) for ai, d in zip(a, dirs))
 
 
 @dataclass(frozen=True)
@@ -188,6 +233,38 @@ class ObserverConfig:
 
 
 @dataclass(frozen=True)
+class OnboardConfig:
+    """The onboard core (``firmware_host/tavn_onboard``): rates, timeouts, target filter,
+    desired view and safe hover; generated into ``<prefix>_onboard_params.h``."""
+    control_hz: typing.Optional[float] = _opt(None, lo=0.0, hi=1e4, lo_open=True,
+                                             doc="tick rate (Hz); must be 1/observer.dt "
+                                                 "(absent: 1/observer.dt)")
+    state_timeout: float = _opt(0.1, lo=0.0, hi=10.0, lo_open=True,
+                                doc="state older than this (s) at a tick: safe mode")
+    replan_hz: float = _opt(0.0, lo=0.0, hi=20.0,
+                            doc="default re-plan rate (Hz) for a runner (0 = plan once)")
+    replan_hz_max: float = _opt(20.0, lo=0.0, hi=100.0, lo_open=True,
+                                doc="largest re-plan rate set_mission accepts (Hz)")
+    replan_min_remaining: float = _opt(1.0, lo=0.0, hi=1000.0,
+                                       doc="no re-plan when less than this remains (s)")
+    init_iterations: int = _opt(10, lo=0, hi=1000,
+                                doc="RTI iterations at start-up (first tick of a mode)")
+    meas_std: tuple = _opt((0.1, 0.1, 0.05, 0.02), lo=0.0, hi=100.0, lo_open=True, length=4,
+                           doc="default detection std: x, y, z (m), facing yaw (rad)")
+    accel_std: float = _opt(0.05, lo=0.0, hi=100.0,
+                            doc="target filter: white acceleration std (m/s^2/sqrt(Hz))")
+    yaw_accel_std: float = _opt(0.01, lo=0.0, hi=100.0,
+                                doc="target filter: yaw acceleration std (rad/s^2/sqrt(Hz))")
+    rate_prior_std: tuple = _opt((1.0, 1.0, 1.0, 0.1), lo=0.0, hi=100.0, lo_open=True,
+                                 length=4, doc="prior std of the target's rates (m/s, rad/s)")
+    desired_view: tuple = _opt((0.0, 0.0, 4.0), lo=-1e3, hi=1e3, length=3,
+                               doc="d_T^C (m) of the eq. 3 goal, z > 0")
+    safe_thrust: typing.Optional[float] = _opt(None, lo=0.0, hi=1e3, lo_open=True,
+                                              doc="safe-mode thrust (m/s^2, level attitude);"
+                                                  " absent: model.g")
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole vehicle description; see ``tavn_gen/configs/neo.yaml``."""
     name: str
@@ -197,9 +274,11 @@ class Config:
     camera: CameraConfig
     tracker: TrackerConfig
     planner: PlannerConfig
-    plant: PlantConfig
-    sensors: SensorConfig
     observer: ObserverConfig
+    onboard: OnboardConfig = field(default_factory=OnboardConfig)
+    # Host simulation only (optional; generated code does not depend on them):
+    plant: typing.Optional[PlantConfig] = None
+    sensors: typing.Optional[SensorConfig] = None
     source: str = field(default="<dict>", compare=False)
 
     @property
@@ -222,6 +301,9 @@ class Config:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        for k in HOST_ONLY:           # absent optional blocks are left out, not null
+            if d.get(k) is None:
+                d.pop(k, None)
         return d
 
     def hash(self) -> str:
@@ -229,11 +311,31 @@ class Config:
         blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()
 
+    def codegen_hash(self) -> str:
+        """SHA-256 of what generated code depends on: the config without its host-only
+        blocks (:data:`HOST_ONLY`), so a plant change leaves ``generated/`` unchanged."""
+        d = {k: v for k, v in self.to_dict().items() if k not in HOST_ONLY}
+        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def require(self, block: str, what: str):
+        """The optional block ``block`` (``plant``, ``sensors``), or a one-line
+        :class:`ConfigError` saying that ``what`` needs it."""
+        value = getattr(self, block)
+        if value is None:
+            raise ConfigError(f"{block}: missing key ({what} needs a {block}: block; config "
+                              f"{self.source} has none, which only `tavn-gen build` accepts)")
+        return value
+
+
+#: Config blocks used only by the host simulation, not by generated code.
+HOST_ONLY = ("plant", "sensors")
+
 
 _NESTED = {"attitude": AttitudeGains}
 _TOP = {"model": ModelConfig, "limits": LimitsConfig, "camera": CameraConfig,
         "tracker": TrackerConfig, "planner": PlannerConfig, "plant": PlantConfig,
-        "sensors": SensorConfig, "observer": ObserverConfig}
+        "sensors": SensorConfig, "observer": ObserverConfig, "onboard": OnboardConfig}
 
 
 def _range_text(md) -> str:
@@ -260,6 +362,15 @@ def _check_number(path, value, kind, md):
 
 def _check_list(path, value, md, kind=float):
     shape = md["length"]
+    if shape == "var":
+        if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_ROTORS:
+            raise ConfigError(f"{path}: expected a list of 1 to {MAX_ROTORS} numbers, got {value!r}")
+        return tuple(_check_number(f"{path}[{i}]", v, kind, md) for i, v in enumerate(value))
+    if shape == "rotors":
+        if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_ROTORS:
+            raise ConfigError(f"{path}: expected a list of 1 to {MAX_ROTORS} rotor mappings "
+                              f"(position, direction[, k_f, k_m]), got {value!r}")
+        return tuple(_build(RotorConfig, r, f"{path}[{i}]") for i, r in enumerate(value))
     if isinstance(shape, int):
         if not isinstance(value, (list, tuple)) or len(value) != shape:
             raise ConfigError(f"{path}: expected a list of {shape} numbers, got {show(value)}")
@@ -283,6 +394,9 @@ def _build(cls, data, path):
     for f in fields:
         p = f"{path}.{f.name}" if path else f.name
         if f.name not in data:
+            if f.default_factory is not dataclasses.MISSING:
+                out[f.name] = f.default_factory()
+                continue
             if f.default is not dataclasses.MISSING and f.name not in _NESTED:
                 out[f.name] = f.default
                 continue
@@ -292,7 +406,10 @@ def _build(cls, data, path):
         hint = hints[f.name]
         if sub is not None:
             out[f.name] = _build(sub, v, p)
-        elif hint is str:
+        elif hint is str or hint == typing.Optional[str]:
+            if v is None and f.default is None:
+                out[f.name] = None
+                continue
             if not isinstance(v, str) or not v:
                 raise ConfigError(f"{p}: expected a non-empty string, got {show(v)}")
             out[f.name] = v
@@ -300,8 +417,10 @@ def _build(cls, data, path):
             if v is None and f.default is None:
                 out[f.name] = None
             else:
-                kind = int if f.name == "rotor_directions" else float
+                kind = int if f.name in ("rotor_directions", "direction") else float
                 out[f.name] = _check_list(p, v, f.metadata, kind)
+        elif v is None and f.default is None:
+            out[f.name] = None
         else:
             out[f.name] = _check_number(p, v, int if hint is int else float, f.metadata)
     return cls(**out)
@@ -328,13 +447,63 @@ def _validate(cfg: Config) -> None:
     if err > 1e-6 or abs(np.linalg.det(R) - 1.0) > 1e-6:
         raise ConfigError(f"camera.R_bc = {R.tolist()}: must be a rotation matrix "
                           f"(orthonormal, det +1 within 1e-6; |RᵀR - I| = {err:.2e})")
-    for i, d in enumerate(cfg.plant.rotor_directions):
+    _validate_onboard(cfg)
+    if cfg.plant is not None:
+        _validate_plant(cfg)
+
+
+def _validate_plant(cfg: Config) -> None:
+    pc = cfg.plant
+    given = [k for k in ("frame", "rotors", "rotor_angles_deg") if getattr(pc, k) is not None]
+    if len(given) != 1:
+        raise ConfigError("plant: give the rotor layout by exactly one of frame (with "
+                          "arm_length), rotors, or rotor_angles_deg + rotor_directions (with "
+                          f"arm_length); got {', '.join(given) or 'none'}")
+    if pc.frame is not None and pc.frame not in FRAMES:
+        raise ConfigError(f"plant.frame = {pc.frame!r}: allowed {', '.join(FRAMES)}")
+    if pc.rotors is None and pc.arm_length is None:
+        raise ConfigError(f"plant.arm_length: missing key (needed with plant.{given[0]})")
+    if pc.rotors is not None and pc.arm_length is not None:
+        raise ConfigError("plant.arm_length: not used with plant.rotors (hub positions); remove it")
+    if (pc.rotor_angles_deg is None) != (pc.rotor_directions is None):
+        raise ConfigError("plant.rotor_angles_deg and plant.rotor_directions go together")
+    if pc.rotor_angles_deg is not None and len(pc.rotor_angles_deg) != len(pc.rotor_directions):
+        raise ConfigError(f"plant.rotor_directions: {len(pc.rotor_directions)} entries, "
+                          f"plant.rotor_angles_deg has {len(pc.rotor_angles_deg)}")
+    for i, d in enumerate(pc.rotor_directions or ()):
         if d not in (-1, 1):
             raise ConfigError(f"plant.rotor_directions[{i}] = {d!r}: allowed values are -1 or 1")
-    hover_max = 6 * cfg.plant.k_f * cfg.plant.omega_max ** 2 / cfg.plant.mass
+    for i, r in enumerate(pc.rotors or ()):
+        if r.direction not in (-1, 1):
+            raise ConfigError(f"plant.rotors[{i}].direction = {r.direction!r}: allowed -1 or 1")
+    rotors = pc.rotor_list()
+    A = np.vstack([[1.0] * len(rotors), [p[1] for p, *_ in rotors], [-p[0] for p, *_ in rotors],
+                   [-d * km for _, d, _, km in rotors]])
+    if np.linalg.matrix_rank(A) < 4:
+        raise ConfigError(f"plant: the {len(rotors)}-rotor layout cannot command thrust and "
+                          "three torques independently (allocation rank < 4): check the rotor "
+                          "positions, directions and k_m")
+    hover_max = sum(kf for *_, kf, _ in rotors) * pc.omega_max ** 2 / pc.mass
     if hover_max <= cfg.model.g:
         raise ConfigError(f"plant: max thrust {hover_max:.2f} m/s² cannot hover at g = {cfg.model.g}"
                           " (raise plant.k_f or plant.omega_max, or lower plant.mass)")
+
+
+def _validate_onboard(cfg: Config) -> None:
+    ob = cfg.onboard
+    if ob.control_hz is not None and abs(ob.control_hz * cfg.observer.dt - 1.0) > 1e-9:
+        raise ConfigError(f"onboard.control_hz = {ob.control_hz!r}: must be 1/observer.dt = "
+                          f"{1.0 / cfg.observer.dt:g} Hz (the core ticks at the observer's rate)")
+    if ob.replan_hz > ob.replan_hz_max:
+        raise ConfigError(f"onboard.replan_hz = {ob.replan_hz!r} is out of range; allowed "
+                          f"[0, {ob.replan_hz_max:g}] (onboard.replan_hz_max)")
+    if not ob.desired_view[2] > 0.0:
+        raise ConfigError(f"onboard.desired_view[2] = {ob.desired_view[2]!r} is out of range; "
+                          "allowed (0, 1000] m (in front of the camera)")
+    st = cfg.model.g if ob.safe_thrust is None else ob.safe_thrust
+    if not cfg.limits.u_min[3] <= st <= cfg.limits.u_max[3]:
+        raise ConfigError(f"onboard.safe_thrust = {st!r} is out of range; allowed "
+                          f"[{cfg.limits.u_min[3]:g}, {cfg.limits.u_max[3]:g}] (limits, thrust)")
 
 
 def from_dict(data: dict, source: str = "<dict>") -> Config:

@@ -14,6 +14,10 @@ def add_arguments(p) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="worker processes (default: the number of cores available)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial i uses seed + i)")
+    p.add_argument("--plan-latency", type=float, default=None, metavar="S",
+                   help="modelled planning latency: a plan is handed to the control loop this "
+                        "long after its detection, rounded up to whole ticks (default: one "
+                        "control period; 0 = idealised, planned before the tick)")
     p.add_argument("--lib", default=None, metavar="PATH",
                    help="compiled library or generated folder (default: generated/<name>)")
     p.add_argument("--replan", type=float, nargs="+", default=None, metavar="HZ",
@@ -23,6 +27,20 @@ def add_arguments(p) -> None:
                    help="where results.json and the figures go (default: results/<scenario>)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_cluster_arguments(p)
+
+
+def add_cluster_arguments(p) -> None:
+    """--scheduler, --retries, --worker-lib (shared with ``tavn-gen sweep``)."""
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="fly on a Dask distributed cluster: a scheduler address "
+                        "(tcp://host:8786) or local[:N] for N local worker processes "
+                        "(default: this machine's process pool)")
+    p.add_argument("--retries", type=int, default=1,
+                   help="with --scheduler: retries of a flight that raised (default 1)")
+    p.add_argument("--worker-lib", choices=("ship", "build"), default="ship",
+                   help="with --scheduler: ship the generated sources to the workers "
+                        "(compiled there) or let each worker generate them from the config")
 
 
 def run(args) -> int:
@@ -45,7 +63,8 @@ def run(args) -> int:
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
                          seed=args.seed, lib=args.lib, progress=not args.quiet,
-                         replan_values=hz)
+                         replan_values=hz, scheduler=args.scheduler, retries=args.retries,
+                         worker_lib=args.worker_lib, plan_latency=args.plan_latency)
     print(f"Experiment {sc.name}: {len(res['runs'])} runs × {res['trials']} trial(s) on "
           f"{res['jobs']} worker(s) in {res['wall_s']:.1f} s\n")
     if not sc.moving:     # the paper's tables (a moving target is not the paper's setup)
