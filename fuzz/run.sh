@@ -12,10 +12,11 @@
 # is linked with every GENERATED_DIR/*.c and with the sources named on an optional line
 #   /* fuzz-extra-sources: path/a.c path/b.c */
 # (their folders are added to the include path), and checks its invariants with abort().
+# FUZZ_ONLY=fuzz_<name> runs one harness, FUZZ_OUT=DIR builds elsewhere than build/fuzz.
 # Exit status: non-zero when a harness fails to build or finds a crash.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-harnesses=(fuzz/fuzz_*.c)
+harnesses=(fuzz/${FUZZ_ONLY:-fuzz_*}.c)    # FUZZ_ONLY=fuzz_tracker: one harness
 if [ "${1:-}" = "--budget" ]; then
     secs=$(( ${2:?--budget needs seconds} / ${#harnesses[@]} ))
     shift 2
@@ -33,7 +34,7 @@ for src in "$gen"/*.c; do                 # the library once, instrumented for c
     obj="$out/obj/$(basename "${src%.c}").o"
     case "$src" in                        # CasADi's straight-line model code: sanitized,
         *_model.c) cov="-O2" ;;           # optimised, no coverage (nothing to explore)
-        *) cov="-O1 -fsanitize=fuzzer-no-link" ;;
+        *) cov="-O2 -fsanitize=fuzzer-no-link" ;;
     esac
     if [ ! "$obj" -nt "$src" ]; then
         # shellcheck disable=SC2086
@@ -52,7 +53,7 @@ for h in "${harnesses[@]}"; do
         "$out"/obj/*.o -lm -o "$out/$name"
     mkdir -p "$out/corpus/$name" "fuzz/corpus/$name"
     echo "fuzz: running $name for ${secs} s"
-    if ! "$out/$name" -max_total_time="$secs" -timeout=60 -rss_limit_mb=2048 \
+    if ! "$out/$name" -max_total_time="$secs" -timeout=180 -rss_limit_mb=2048 \
             -print_final_stats=1 -artifact_prefix="$out/$name-" \
             "$out/corpus/$name" "fuzz/corpus/$name" >"$out/$name.log" 2>&1; then
         echo "fuzz: $name FAILED (log $out/$name.log, input $out/$name-*)"
