@@ -138,3 +138,24 @@ def test_sweep_cli_errors_exit_2(tmp_path):
         r = cli(*args)
         assert r.returncode == 2, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and word in r.stderr
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_sweep_cli_end_to_end(neo_build, tmp_path):
+    import yaml
+    d = default_dict("paper-sim")
+    d.update(name="hop", start=[6.0, 0.0, 9.4, 0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
+             extra_time=0.5, t_f_values=[2.0], trials=1)
+    sc = tmp_path / "hop.yaml"
+    sc.write_text(yaml.safe_dump(d))
+    r = subprocess.run([sys.executable, "-m", "tavn_gen.cli", "sweep", str(sc), "--lib",
+                        str(neo_build), "--grid", "wind.gust_std=[0, 0.5]", "--grid",
+                        "method=[ovs]", "--jobs", "1", "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "Sweep hop: 2 flights" in r.stdout and "2/2 flights" in r.stderr
+    rows = list(csv.DictReader((tmp_path / "out" / "sweep.csv").open()))
+    assert [(x["wind.gust_std"], x["method"], x["status"]) for x in rows] == \
+        [("0", "ovs", "ok"), ("0.5", "ovs", "ok")]
+    assert (tmp_path / "out" / "sweep.png").stat().st_size > 10000

@@ -16,6 +16,9 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial i uses seed + i)")
     p.add_argument("--jobs", type=int, default=None,
                    help="local worker processes (default: the number of cores available)")
+    p.add_argument("--lib", default=None, metavar="PATH",
+                   help="compiled library or generated folder of the base config (other "
+                        "configs of the grid are generated into the cache)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="where sweep.csv and sweep.png go (default: results/sweep-<scenario>)")
     p.add_argument("--no-figures", action="store_true", help="skip the summary figure")
@@ -36,7 +39,7 @@ def run(args) -> int:
     axes = [parse_axis(g, cfg, sc) for g in args.grid]
     res = run_sweep(cfg, sc, axes, trials=args.trials, seed=args.seed, jobs=args.jobs,
                     scheduler=args.scheduler, retries=args.retries, worker_lib=args.worker_lib,
-                    progress=not args.quiet)
+                    progress=not args.quiet, lib=args.lib)
     out = args.out or f"results/sweep-{sc.name}"
     where = (f"the Dask cluster {args.scheduler}" if args.scheduler else "local processes")
     print(f"Sweep {sc.name}: {res['flights']} flights on {res['workers']} worker(s) "
