@@ -48,9 +48,12 @@ sanitize: warnings
 	    tests/c/hardening.c $(GEN)/*.c -lm -o build/sanitize/hardening
 	$(SAN_ENV) build/sanitize/hardening
 
-# bounded fuzz for CI: 100 s shared by every fuzz/fuzz_*.c (clang with libFuzzer)
-fuzz-ci:
-	fuzz/run.sh --budget 100 $(GEN)
+# bounded fuzz for CI (clang with libFuzzer), 110 s in all: 90 s shared by every
+# fuzz/fuzz_*.c, then 20 s of the runner's MAVLink input path (firmware_host)
+fuzz-ci: $(STAMP)
+	fuzz/run.sh --budget 90 $(GEN)
+	$(MAKE) -C firmware_host fuzz-parser GEN=$(CURDIR)/$(GEN) OUT=$(CURDIR)/build/fuzz-parser \
+	    FUZZ_SECONDS=20
 
 # the longer run of fuzz/README.md (FUZZ_SECONDS per harness, default 1800)
 fuzz-long:
