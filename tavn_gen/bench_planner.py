@@ -14,8 +14,9 @@ the ratio uses the faster of the two on each problem, so it never flatters C.
 keeps the fastest, against the noise of a shared machine.
 
 ``--random N`` adds N random problems (:func:`random_problem`: a target on a wall, an
-off-axis goal view, a start 4-12 m behind it, 1.5-3.5 m/s on average) solved cold by C
-and by IPOPT, and counts how often both converge to the same objective (0.1 %), C alone
+off-axis goal view, a start 4-12 m behind it, 1.5-3.5 m/s on average; with
+``--generator field`` :func:`field_problem`: starts from any side, the target possibly
+behind the camera) solved cold by C and by IPOPT, and counts how often both converge to the same objective (0.1 %), C alone
 fails, or C finds the lower of two different local minima.
 """
 from __future__ import annotations
@@ -71,15 +72,45 @@ def random_problem(cfg, rng):
     return x0, xg, P, t_f
 
 
-def random_problems(cfg, n: int, seed: int):
-    """n problems of :func:`random_problem` from ``default_rng(seed)``, the target at least
-    1 m in front of the camera at the start."""
+def field_problem(cfg, rng):
+    """(x0, x_goal, target, t_f) unlike :func:`random_problem`: a target seen from any side
+    at 2-9 m, with a goal view anywhere in the image, a start 3-25 m away in any direction
+    (above or below the goal, down to 0.5 m altitude), its yaw up to 100° off the target's
+    bearing (the target may start outside the image or behind the camera), moving at up to
+    1.5 m/s, and t_f from a mean speed of 0.7-4 m/s on the L1 distance, at least 1.5 s."""
+    cam = Camera.from_config(cfg)
+    P = rng.uniform([-30, -30, 1.0], [30, 30, 15.0])
+    facing = rng.uniform(-np.pi, np.pi)
+    depth = rng.uniform(2.0, 9.0)
+    d = np.array([rng.uniform(-0.45, 0.45) * depth, rng.uniform(-0.3, 0.3) * depth, depth])
+    pg, yaw = goal_pose(cam, P, facing, d)
+    xg = goal_state(pg, yaw)
+    dist = rng.uniform(3.0, 25.0)
+    az = rng.uniform(-np.pi, np.pi)
+    el = rng.uniform(-0.5, 0.7)
+    p0 = pg + dist * np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
+    p0[2] = max(p0[2], 0.5)
+    yaw0 = np.arctan2(P[1] - p0[1], P[0] - p0[0]) + rng.uniform(-1.75, 1.75)
+    v0 = rng.uniform(-1.5, 1.5, 3) * rng.uniform() ** 2
+    x0 = np.array([*p0, 0, 0, yaw0, *v0])
+    t_f = max(1.5, np.abs(p0 - pg).sum() / rng.uniform(0.7, 4.0))
+    return x0, xg, P, t_f
+
+
+GENERATORS = {"bench": random_problem, "field": field_problem}
+
+
+def random_problems(cfg, n: int, seed: int, generator: str = "bench"):
+    """n problems of :func:`random_problem` (or of ``GENERATORS[generator]``) from
+    ``default_rng(seed)``; the bench generator's with the target at least 1 m in front of
+    the camera at the start (the field generator keeps every draw)."""
     cam = Camera.from_config(cfg)
     rng = np.random.default_rng(seed)
+    gen = GENERATORS[generator]
     out = []
     while len(out) < n:
-        x0, xg, P, t_f = random_problem(cfg, rng)
-        if cam.point_in_camera(x0, P)[2] >= 1.0:
+        x0, xg, P, t_f = gen(cfg, rng)
+        if generator != "bench" or cam.point_in_camera(x0, P)[2] >= 1.0:
             out.append((x0, xg, P, t_f))
     return out
 
@@ -98,10 +129,10 @@ def _ipopt(nlp, cfg, x0, xg, P, t_f, start):
     return f, bool(stats.get("success")), int(stats.get("iter_count", -1)), dt
 
 
-def _robustness(cfg, pl, n: int):
+def _robustness(cfg, pl, n: int, generator: str = "bench"):
     """Cold C and IPOPT (same start) on n random problems: a line with the counts."""
-    _progress(f"{n} random problems, C and IPOPT")
-    cases = random_problems(cfg, n, seed=1)
+    _progress(f"{n} random problems ({generator} generator), C and IPOPT")
+    cases = random_problems(cfg, n, seed=1, generator=generator)
     same = c_lower = other = c_fail = ip_fail = both_fail = 0
     times = []
     for x0, xg, P, t_f in cases:
@@ -119,11 +150,14 @@ def _robustness(cfg, pl, n: int):
             c_lower += 1
         else:
             other += 1
-    m, p95, _ = _stats(times)
-    return (f"random problems (seed 1, n = {n}): same optimum as IPOPT {same}, C's local optimum "
-          f"lower {c_lower}, higher {other}; only C failed {c_fail}, only IPOPT {ip_fail}, "
-            f"both {both_fail}; "
-          f"C cold median {m:.2f} ms, p95 {p95:.2f} ms")
+    m, p95, mx = _stats(times)
+    p99 = float(np.percentile(times, 99))
+    ok_c, ok_ip = n - c_fail - both_fail, n - ip_fail - both_fail
+    return (f"random problems ({generator} generator, seed 1, n = {n}, config {cfg.name}): "
+            f"C succeeded {ok_c}, IPOPT {ok_ip}; same optimum {same}, C's local optimum "
+            f"lower {c_lower}, higher {other}; only C failed {c_fail}, only IPOPT {ip_fail}, "
+            f"both {both_fail}; C cold median {m:.2f} ms, p95 {p95:.2f} ms, p99 {p99:.2f} ms, "
+            f"max {mx:.2f} ms")
 
 
 def run(args) -> int:
@@ -174,7 +208,8 @@ def run(args) -> int:
                     fails[name] += not ok
                     if ok and s.success and start == "cold":
                         rel.append(abs(s.objective - f_ip) / abs(f_ip))
-        robust = _robustness(cfg, pl, args.random) if getattr(args, "random", 0) else ""
+        robust = (_robustness(cfg, pl, args.random, getattr(args, "generator", "bench") or "bench")
+                  if getattr(args, "random", 0) else "")
     n = len(rec["cold"])
     print(f"tavn-gen bench planner: N = {cfg.planner.N}, RK4 substeps {cfg.planner.rk4_substeps}, "
           f"{n} problems (paper-sim, noisy goals, t_f in {list(T_F)} s)")

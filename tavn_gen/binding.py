@@ -30,6 +30,8 @@ ERR_TARGET_BEHIND = -7
 PLANNER_TARGET_LOST = 6
 PLANNER_LINESEARCH = 7
 PLANNER_MAX_ITER = 8
+PLANNER_CUT_SHORT = 9
+PLANNER_CUT_SHORT_FALLBACK = 10
 
 _D = ctypes.POINTER(ctypes.c_double)
 _NULL = ctypes.cast(None, _D)
@@ -375,6 +377,40 @@ class Planner:
             f.restype = ctypes.c_int
             self._f[name] = f
         self.L.check("planner_init", self._f["init"](self._p))
+        f = getattr(L.lib, f"{p}_planner_min_tf")
+        f.argtypes, f.restype = [_D, _D], ctypes.c_double
+        self._f["min_tf"] = f
+        f = getattr(L.lib, f"{p}_planner_start_used")
+        f.argtypes, f.restype = [vp], ctypes.c_int
+        self._f["start_used"] = f
+        f = getattr(L.lib, f"{p}_planner_set_budget")
+        f.argtypes, f.restype = [vp, ip, dp, self._CLOCK, vp], ctypes.c_int
+        self._f["set_budget"] = f
+        self._clock = None
+
+    _CLOCK = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p)
+
+    def min_tf(self, x0, x_goal) -> float:
+        """``tavn_planner_min_tf``: the shortest t_f worth trying for the move (s)."""
+        x0 = _vec(x0, self.nx, "x0")
+        xg = _vec(x_goal, self.nx, "x_goal")
+        return float(self._f["min_tf"](_ptr(x0), _ptr(xg)))
+
+    def set_budget(self, max_iterations: int = 0, deadline_us: float = 0.0):
+        """``tavn_planner_set_budget``: SQP iterations per solve (0: the default) and a
+        deadline in µs on ``time.perf_counter_ns`` (0: none)."""
+        if deadline_us and deadline_us > 0:
+            self._clock = self._CLOCK(lambda _ctx: time.perf_counter_ns() * 1e-3)
+        else:
+            self._clock = self._CLOCK(0)
+        self.L.check("planner_set_budget", self._f["set_budget"](
+            self._p, int(max_iterations), float(deadline_us), self._clock, None))
+
+    @property
+    def start_used(self) -> int:
+        """The start that produced the last solution (0 warm, 1 cold, 2 yaw towards the
+        target, 3 PBVS poses, 4 time-scaled last solution), -1 for none."""
+        return int(self._f["start_used"](self._p))
 
     def reset(self):
         """Drop the warm start: the next solve starts cold (see :meth:`cold_start`)."""

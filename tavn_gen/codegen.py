@@ -62,6 +62,15 @@ def _dense(f: ca.Function, name: str, cse: bool = False) -> ca.Function:
     return ca.Function(name, ins, outs, f.name_in(), f.name_out(), {"cse": True} if cse else {})
 
 
+def newton_full_h(cfg: Config) -> float:
+    """The interval length beyond which the planner's Newton Hessian uses the model's full
+    RK4 substeps: where the halved substep (model.newton_hessian_substeps) exceeds the
+    fastest attitude time constant, its Hessian is too far off for Newton's convergence
+    (on the quad and light configs at long t_f the SQP then crawls)."""
+    hs = model.newton_hessian_substeps(cfg.planner.rk4_substeps)
+    return float(hs * min(cfg.model.tau_roll, cfg.model.tau_pitch))
+
+
 def model_functions(cfg: Config) -> list:
     """The exported CasADi functions: one RK4 interval and its sensitivities, not the horizon."""
     p = cfg.prefix
@@ -75,6 +84,8 @@ def model_functions(cfg: Config) -> list:
                cse=True),
         _dense(model.planner_newton_stage(cfg, cfg.planner.rk4_substeps), f"{p}_planner_newton",
                cse=True),
+        _dense(model.planner_newton_stage(cfg, cfg.planner.rk4_substeps, cfg.planner.rk4_substeps),
+               f"{p}_planner_newton_full", cse=True),
         _dense(model.dynamics(cfg), f"{p}_dynamics"),
         _dense(model.image_residual(cfg), f"{p}_image_residual"),
     ]
@@ -190,6 +201,7 @@ def render(cfg: Config) -> dict:
         "observer_params": _floats(observer_params(cfg).values()),
         "pl": cfg.planner, "pl_Q": _floats(cfg.planner.Q), "pl_R": _floats(cfg.planner.R),
         "pl_u_ref": _floats(cfg.planner.u_ref), "pl_pixel": _floats(cfg.planner.pixel_target),
+        "pl_newton_full_h": repr(newton_full_h(cfg)),
         "pl_tol": repr(float(cfg.planner.tol)), "pl_tf_max": repr(PLANNER_TF_MAX),
         "p_cb": _floats(cfg.camera.p_cb), "R_bc": _floats(v for row in cfg.camera.R_bc for v in row),
         "sources": sorted(n for n in names if n.endswith(".c")),

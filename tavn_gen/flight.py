@@ -196,7 +196,12 @@ def make_plan(cfg: Config, method: str, x0, x_goal, target_world, t_f: float, pl
     if note:
         info["fallback_from"] = note
     if not res.success:
-        raise FlightError(f"OVS planner failed ({res.solver}: {res.status}) for t_f = {t_f} s")
+        # t_f is above the shortest feasible time (the commands check it), yet OVS failed:
+        # fly the PBVS poses the planner header promises, and say so in the plan info
+        info.update(solver="pbvs-fallback", fallback_used=True,
+                    note=f"OVS planner failed ({res.solver}: {res.status}) for t_f = {t_f:g} s;"
+                         " flying the PBVS fallback")
+        return res.fallback, info
     return res.trajectory, info
 
 

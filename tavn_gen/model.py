@@ -151,10 +151,47 @@ def camera_point_expr(cfg: Config, x, P_world):
     return R_bc.T @ (R.T @ (P_world - x[0:3]) - ca.DM(list(c.p_cb)))
 
 
+#: Beyond this angle from the optical axis (75°, far outside any image) the pinhole
+#: projection of eq. 4.d is continued by a bounded curve (see :func:`projection_expr`).
+PINHOLE_MAX_ANGLE = 75.0 * np.pi / 180.0
+_DIRECTION_EPS = 1e-12   # regularises the image-plane direction at the back pole only
+
+
+def pinhole_continuation(c0: float = float(np.cos(PINHOLE_MAX_ANGLE))) -> tuple:
+    """(ρ0, ρ1, ρ2): tan θ as a function of c = cos θ, Taylor to second order at c0 in
+    t = c0 − c: ρ(t) = ρ0 + ρ1 t + ½ ρ2 t², increasing and convex on t ∈ [0, 1 + c0]."""
+    s0 = np.sqrt(1.0 - c0 * c0)
+    return s0 / c0, 1.0 / (c0 * c0 * s0), 2.0 / (c0 ** 3 * s0) - 1.0 / (c0 * s0 ** 3)
+
+
+def image_plane_expr(pc):
+    """Normalised image coordinates (a, b) of the camera-frame point pc (eq. 4.d).
+
+    Within PINHOLE_MAX_ANGLE of the optical axis this is the pinhole (X/Z, Y/Z) exactly.
+    Beyond it, and for a target at or behind the image plane (Z <= 0), the radius tan θ
+    is continued by its second-order Taylor polynomial in cos θ (C² at the seam), along
+    the same image-plane direction (X, Y)/|(X, Y)|: the radius keeps growing with θ up to
+    a finite value at θ = π (about 114 focal lengths), so the residual is smooth and
+    bounded for any depth, and its gradient always turns the camera towards the target.
+    """
+    X, Y, Z = pc[0], pc[1], pc[2]
+    n2 = X * X + Y * Y + Z * Z
+    c = Z / ca.sqrt(n2)
+    c0 = float(np.cos(PINHOLE_MAX_ANGLE))
+    r0, r1, r2 = pinhole_continuation(c0)
+    t = c0 - c
+    rho = r0 + r1 * t + 0.5 * r2 * t * t
+    m = ca.sqrt(X * X + Y * Y + _DIRECTION_EPS * n2)
+    inside = c >= c0
+    return (ca.if_else(inside, X / Z, X / m * rho), ca.if_else(inside, Y / Z, Y / m * rho))
+
+
 def projection_expr(cfg: Config, x, P_world):
+    """π(x, P) of eq. 4.d in pixels, with the bounded continuation of
+    :func:`image_plane_expr` beyond PINHOLE_MAX_ANGLE (the one place for IPOPT and C)."""
     c = cfg.camera
-    pc = camera_point_expr(cfg, x, P_world)
-    return ca.vertcat(c.fx * pc[0] / pc[2] + c.cx, c.fy * pc[1] / pc[2] + c.cy)
+    a, b = image_plane_expr(camera_point_expr(cfg, x, P_world))
+    return ca.vertcat(c.fx * a + c.cx, c.fy * b + c.cy)
 
 
 def projection(cfg: Config) -> ca.Function:

@@ -59,6 +59,23 @@ def rk4_jacobians(cfg: Config, x, u, f_ext, h: float, substeps: int, eps: float 
 
 
 def image_residual(cfg: Config, x, P_world, p_i) -> np.ndarray:
-    """H^½ (π(x, P) − p_i)."""
+    """H^½ (π(x, P) − p_i): the pinhole within 75° of the optical axis, beyond it (and
+    behind the camera) tan θ continued by its Taylor polynomial in cos θ at 75°, written
+    out here from θ and the image-plane azimuth (not from the model's expressions)."""
     cam = Camera.from_config(cfg)
-    return np.sqrt(np.diag(cfg.H)) * (cam.project(np.asarray(x, float), P_world) - np.asarray(p_i, float))
+    x = np.asarray(x, float)
+    Pc = cam.point_in_camera(x, P_world)
+    theta = np.arctan2(np.hypot(Pc[0], Pc[1]), Pc[2])
+    if theta <= np.deg2rad(75.0):
+        pix = cam.project(x, P_world)
+    else:
+        c0, c = np.cos(np.deg2rad(75.0)), np.cos(theta)
+        s0 = np.sin(np.deg2rad(75.0))
+        # d/dc tan(acos c) = -1/(c² s), d²/dc² = 2/(c³ s) - 1/(c s³), s = sqrt(1 - c²)
+        t = c0 - c
+        rho = np.tan(np.deg2rad(75.0)) + t / (c0**2 * s0) + 0.5 * t * t * (
+            2.0 / (c0**3 * s0) - 1.0 / (c0 * s0**3))
+        az = np.arctan2(Pc[1], Pc[0])
+        pix = np.array([cam.K[0, 0] * rho * np.cos(az) + cam.K[0, 2],
+                        cam.K[1, 1] * rho * np.sin(az) + cam.K[1, 2]])
+    return np.sqrt(np.diag(cfg.H)) * (pix - np.asarray(p_i, float))

@@ -45,3 +45,14 @@ def test_fly_bad_scenario_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "desired_view" in lines[0]
+
+
+@pytest.mark.parametrize("cmd", [["fly", "--method", "ovs", "--tf", "1.5"],
+                                 ["experiment", "--tf", "5.1", "1.5", "--trials", "1"]])
+def test_t_f_below_the_shortest_feasible_time_is_one_line_exit_2(tmp_path, cmd):
+    """fly/experiment refuse a t_f below tavn_gen.feasibility.min_tf (quad: 3.29 s for
+    paper-sim) before any flight, naming the figure."""
+    r = _cli(*cmd, "--config", "quad", cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "1.5 s" in lines[0] and "3.29 s" in lines[0], r.stderr

@@ -155,6 +155,60 @@ def test_residual_jacobian_central_differences(cfg, rng):
         assert _rel(J, Jn) < 1e-6
 
 
+def _view_at_angle(rng, cam, theta_deg):
+    """A state and a world point seen theta_deg off the optical axis at 2-15 m."""
+    x = np.concatenate([rng.uniform(-10, 10, 3), rng.uniform(-0.4, 0.4, 2),
+                        rng.uniform(-np.pi, np.pi, 1), np.zeros(3)])
+    th, az, d = np.deg2rad(theta_deg), rng.uniform(-np.pi, np.pi), rng.uniform(2, 15)
+    Pc = d * np.array([np.sin(th) * np.cos(az), np.sin(th) * np.sin(az), np.cos(th)])
+    R_IC, t_IC = cam.camera_pose(x)
+    return x, t_IC + R_IC @ Pc
+
+
+def test_residual_beyond_the_pinhole_is_bounded_smooth_and_monotone(cfg, rng):
+    """Behind the camera and far off axis the residual is finite, equal to the NumPy form,
+    C¹ at the 75° seam (value and Jacobian), and its norm grows with the angle to the
+    back pole, so its gradient turns the camera towards the target."""
+    cam = Camera.from_config(cfg)
+    res = model.image_residual(cfg)
+    p_i = np.array([376.0, 240.0])   # the principal point: |r| is radial
+    bound = np.sqrt(np.diag(cfg.H)).max() * cfg.camera.fx * 115.0
+    for _ in range(200):
+        theta = rng.uniform(75.0, 179.9)
+        x, P = _view_at_angle(rng, cam, theta)
+        r, J = (np.array(o) for o in res(x, P, p_i))
+        assert np.all(np.isfinite(r)) and np.all(np.isfinite(J))
+        assert np.abs(r).max() <= bound
+        # the model regularises the image-plane direction by 1e-12 n² (relative 5e-13 / sin²θ)
+        assert np.allclose(r.ravel(), reference.image_residual(cfg, x, P, p_i), rtol=1e-7, atol=1e-6)
+        Jn = np.column_stack([(reference.image_residual(cfg, x + d, P, p_i)
+                               - reference.image_residual(cfg, x - d, P, p_i)) / 2e-6
+                              for d in np.eye(9) * 1e-6])
+        assert _rel(J, Jn) < 1e-5
+    # exactly behind the camera (depth < 0 on the optical axis): finite, the bound's value
+    x, P = _view_at_angle(rng, cam, 180.0)
+    r, J = (np.array(o) for o in res(x, P, p_i))
+    assert np.all(np.isfinite(r)) and np.all(np.isfinite(J))
+    # monotone in the angle along one azimuth
+    x, _ = _view_at_angle(rng, cam, 0.0)
+    R_IC, t_IC = cam.camera_pose(x)
+    norms = []
+    for th in np.deg2rad(np.linspace(1.0, 179.0, 400)):
+        P = t_IC + R_IC @ (5.0 * np.array([np.sin(th) * 0.6, np.sin(th) * 0.8, np.cos(th)]))
+        norms.append(np.linalg.norm(np.array(res(x, P, p_i)[0]).ravel() / np.sqrt(np.diag(cfg.H))))
+    assert np.all(np.diff(norms) > 0)
+    # at the seam: the jumps of r and J across 75° ± δ shrink in proportion to δ (C² seam)
+    jumps = []
+    for dlt in (1e-3, 1e-4):
+        out = []
+        for side in (75.0 - dlt, 75.0 + dlt):
+            xs, Ps = _view_at_angle(np.random.default_rng(5), cam, side)
+            out.append([np.array(o) for o in res(xs, Ps, p_i)])
+        jumps.append((np.abs(out[1][0] - out[0][0]).max(), np.abs(out[1][1] - out[0][1]).max()))
+    for i in (0, 1):
+        assert jumps[1][i] == pytest.approx(jumps[0][i] / 10.0, rel=0.05)
+
+
 def test_drag_is_rotated_back(cfg):
     """At yaw 90°, a body-frame drag along -x_B must act along -y_I (DESIGN §2 note)."""
     x = np.array([0, 0, 0, 0, 0, np.pi / 2, 0, 3.0, 0])

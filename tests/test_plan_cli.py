@@ -137,6 +137,8 @@ def test_plan_pbvs_with_seed(tmp_path):
     (["--tf", "5", "--scenario", "no-such"], 2, ["scenario", "no-such"]),
     (["--tf", "5", "--method", "ibvs"], 2, ["--method", "ibvs"]),
     (["--tf", "5", "--solver", "acados"], 2, ["--solver", "acados"]),
+    # below the shortest feasible time of the move (tavn_gen.feasibility.min_tf: 2.84 s)
+    (["--tf", "2.5"], 2, ["--tf = 2.5 s", "shortest feasible time", "2.84 s"]),
 ])
 def test_plan_bad_arguments(tmp_path, args, code, words):
     r = _run(*args, "--out", str(tmp_path / "x.json"))

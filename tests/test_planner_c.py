@@ -36,15 +36,13 @@ def _check_against_ipopt(cfg, sol, x0, xg, P, t_f):
     assert np.all(sol.x[0] == x0)
     assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
     # the objective as reported equals the objective recomputed in NumPy
-    cam = Camera.from_config(cfg)
     Q, R = np.array(cfg.planner.Q), np.array(cfg.planner.R)
-    H = np.diag(cfg.H)
     f = 0.0
     for k in range(N):
         e = sol.x[k] - xg_u
         du = sol.u[k] - np.array(cfg.planner.u_ref)
-        ep = cam.project(sol.x[k], P) - np.array(cfg.planner.pixel_target)
-        f += 0.5 * (Q @ e**2 + R @ du**2 + H @ ep**2)
+        rk = reference.image_residual(cfg, sol.x[k], P, cfg.planner.pixel_target)
+        f += 0.5 * (Q @ e**2 + R @ du**2 + rk @ rk)
     assert sol.objective == pytest.approx(f, rel=1e-9)
     return ref
 
@@ -196,3 +194,81 @@ def test_cold_start_bad_inputs_are_api_errors(cfg, planner, bad):
     from tavn_gen.initial_guess import minimum_jerk
     with pytest.raises(ValueError):
         minimum_jerk(x0, xg, t_f, cfg.planner.N)
+
+
+def test_start_with_the_target_behind_the_camera_is_solved_not_refused(cfg, planner):
+    """Starts facing away from the target (the image residual is bounded behind the
+    camera) are solve outcomes, never TARGET_BEHIND or TARGET_LOST; where C converges it
+    matches IPOPT.  (Known weakness: on 4 of these 6 the SQP still runs out of iterations
+    in the large-residual region where IPOPT converges.)"""
+    from tavn_gen.bench_planner import field_problem
+    rng = np.random.default_rng(31)
+    cam = Camera.from_config(cfg)
+    done = converged = 0
+    while done < 6:
+        x0, xg, P, t_f = field_problem(cfg, rng)
+        if cam.point_in_camera(x0, P)[2] > -0.5:
+            continue
+        ref = solve_ovs(cfg, x0, xg, P, t_f)
+        if not ref.success:
+            continue
+        planner.reset()
+        sol = planner.solve(x0, xg, P, t_f)
+        assert sol.status not in (binding.PLANNER_TARGET_LOST, binding.ERR_TARGET_BEHIND)
+        if sol.status == 0:
+            _check_against_ipopt(cfg, sol, x0, xg, P, t_f)
+            converged += 1
+        done += 1
+    assert converged >= 2
+
+
+def test_budget_cuts_short_with_a_feasible_iterate(cfg, planner):
+    """An iteration budget returns CUT_SHORT with a dynamically feasible iterate (NumPy
+    RK4), or CUT_SHORT_FALLBACK with the PBVS poses; a spent deadline stops at once."""
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    N, h = cfg.planner.N, 5.1 / cfg.planner.N
+    seen = set()
+    try:
+        for budget in (1, 4, 8, 12):
+            planner.set_budget(budget)
+            planner.reset()
+            sol = planner.solve(sc.x0, xg, P, 5.1)
+            assert sol.iterations <= budget
+            seen.add(sol.status)
+            if sol.status == binding.PLANNER_CUT_SHORT:
+                d = max(np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], np.zeros(3), h,
+                                             cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
+                        for k in range(N))
+                assert d <= 1e-6 and np.all(sol.x[0] == sc.x0)
+                assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
+                assert "cut short" in sol.message
+            elif sol.status == binding.PLANNER_CUT_SHORT_FALLBACK:
+                _is_pbvs_fallback(cfg, sol, sc.x0, xg, 5.1)
+            else:
+                assert sol.status == 0
+        assert binding.PLANNER_CUT_SHORT in seen
+        planner.set_budget(0, deadline_us=1e-3)
+        planner.reset()
+        sol = planner.solve(sc.x0, xg, P, 5.1)
+        assert sol.status == binding.PLANNER_CUT_SHORT_FALLBACK and sol.iterations == 0
+    finally:
+        planner.set_budget(0)
+    planner.reset()
+    assert planner.solve(sc.x0, xg, P, 5.1).status == 0
+
+
+def test_min_tf_is_the_numpy_bound_and_ipopt_fails_below_it(cfg, planner):
+    from tavn_gen.feasibility import min_tf
+    from tavn_gen.bench_planner import field_problem
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        x0, xg, _, _ = field_problem(cfg, rng)
+        assert planner.min_tf(x0, xg) == pytest.approx(min_tf(cfg, x0, xg), rel=1e-12)
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    t_min = min_tf(cfg, sc.x0, xg)
+    assert 2.0 < t_min < 5.1
+    # below the bound no input sequence reaches the goal: IPOPT cannot succeed either
+    ref = solve_ovs(cfg, sc.x0, xg, P, 0.95 * t_min)
+    assert not ref.success

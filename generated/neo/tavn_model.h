@@ -107,6 +107,24 @@ int tavn_planner_newton_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casad
 #define tavn_planner_newton_SZ_RES 8
 #define tavn_planner_newton_SZ_IW 0
 #define tavn_planner_newton_SZ_W 0
+int tavn_planner_newton_full(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int tavn_planner_newton_full_checkout(void);
+void tavn_planner_newton_full_release(int mem);
+void tavn_planner_newton_full_incref(void);
+void tavn_planner_newton_full_decref(void);
+casadi_int tavn_planner_newton_full_n_in(void);
+casadi_int tavn_planner_newton_full_n_out(void);
+casadi_real tavn_planner_newton_full_default_in(casadi_int i);
+const char* tavn_planner_newton_full_name_in(casadi_int i);
+const char* tavn_planner_newton_full_name_out(casadi_int i);
+const casadi_int* tavn_planner_newton_full_sparsity_in(casadi_int i);
+const casadi_int* tavn_planner_newton_full_sparsity_out(casadi_int i);
+int tavn_planner_newton_full_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int tavn_planner_newton_full_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define tavn_planner_newton_full_SZ_ARG 7
+#define tavn_planner_newton_full_SZ_RES 8
+#define tavn_planner_newton_full_SZ_IW 0
+#define tavn_planner_newton_full_SZ_W 0
 int tavn_dynamics(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int tavn_dynamics_checkout(void);
 void tavn_dynamics_release(int mem);

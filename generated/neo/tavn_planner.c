@@ -21,6 +21,8 @@
 #define NEWTON_TERMINAL_WEIGHT 1e7  /* convexifies the Riccati tail (solution unchanged) */
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 #define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
+#define CUT_FEAS 1e-6       /* l1 dynamics defects + terminal gap of a "feasible" iterate */
+#define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
 
@@ -38,6 +40,8 @@ int tavn_planner_init(tavn_planner *p)
     memset(p, 0, sizeof *p);
     tavn_qp_setup(&p->qp, N, TAVN_PLANNER_QP_MAX_ITER);
     tavn_qp_set_structure(&p->qp, tavn_planner_A_nz, tavn_planner_B_nz);
+    p->fb = HUGE_VAL;
+    p->start = -1;
     for (k = 0; k < N; ++k)
         for (i = 0; i < NU; ++i) p->u[k][i] = tavn_clampd(tavn_planner_u_ref[i],
                                                          tavn_planner_u_min[i], tavn_planner_u_max[i]);
@@ -134,10 +138,10 @@ static int eval_newton(const double *x, const double *u, double h, const double 
                        double *Hux, double *Huu, double *r, double *J)
 {
     static const double zero3[3] = {0.0, 0.0, 0.0};
-    const casadi_real *arg[tavn_planner_newton_SZ_ARG + 1];
-    casadi_real *res[tavn_planner_newton_SZ_RES + 1];
-    casadi_int iw[tavn_planner_newton_SZ_IW + 1];
-    casadi_real w[tavn_planner_newton_SZ_W + 1];
+    const casadi_real *arg[tavn_planner_newton_full_SZ_ARG + 1];
+    casadi_real *res[tavn_planner_newton_full_SZ_RES + 1];
+    casadi_int iw[tavn_planner_newton_full_SZ_IW + 1];
+    casadi_real w[tavn_planner_newton_full_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
     arg[2] = zero3;
@@ -153,6 +157,8 @@ static int eval_newton(const double *x, const double *u, double h, const double 
     res[5] = Huu;
     res[6] = r;
     res[7] = J;
+    if (h > tavn_planner_newton_full_h)   /* its RK4 with the model's substeps */
+        return tavn_planner_newton_full(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
     return tavn_planner_newton(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
@@ -224,8 +230,9 @@ static void interpolate(tavn_planner *p, const double *x0, double t_f)
  * (at rest at both ends), velocities from ṡ, roll, pitch and thrust from the acceleration
  * s̈ (the body z axis along a + g e3 at the interpolated yaw; drag ignored) and
  * the commands at those values.  Dynamically much closer than the PBVS poses, so the SQP
- * needs fewer iterations; tavn_gen.initial_guess is its NumPy twin. */
-static void cold_start(tavn_planner *p, const double *x0, double t_f)
+ * needs fewer iterations; tavn_gen.initial_guess is its NumPy twin.  With yaw not NULL
+ * the yaw at node k is yaw[k] (and the yaw-rate commands its differences). */
+static void cold_start_yaw(tavn_planner *p, const double *x0, double t_f, const double *yaw)
 {
     int k, i;
     double d[NX];
@@ -238,7 +245,7 @@ static void cold_start(tavn_planner *p, const double *x0, double t_f)
         ax = sdd * d[0];
         ay = sdd * d[1];
         az = sdd * d[2] + tavn_planner_g;
-        psi = x0[5] + s * d[5];
+        psi = yaw ? yaw[k] : x0[5] + s * d[5];
         c = cos(psi);
         sn = sin(psi);
         for (i = 0; i < 3; ++i) {
@@ -253,7 +260,7 @@ static void cold_start(tavn_planner *p, const double *x0, double t_f)
             double u[NU];
             u[0] = p->x[k][3];
             u[1] = p->x[k][4];
-            u[2] = sd * d[5];
+            u[2] = yaw ? (yaw[k + 1] - yaw[k]) * N / t_f : sd * d[5];
             u[3] = sqrt(ax * ax + ay * ay + az * az);
             for (i = 0; i < NU; ++i)
                 p->u[k][i] = tavn_clampd(u[i], tavn_planner_u_min[i], tavn_planner_u_max[i]);
@@ -263,6 +270,35 @@ static void cold_start(tavn_planner *p, const double *x0, double t_f)
         p->x[0][i] = x0[i];
         p->x[N][i] = p->x_goal[i];
     }
+}
+
+static void cold_start(tavn_planner *p, const double *x0, double t_f)
+{
+    cold_start_yaw(p, x0, t_f, 0);
+}
+
+/* The cold start with the yaw held towards the target: at node k the bearing of the
+ * target from the minimum-jerk position, plus the start's offset from it fading out and
+ * the goal's fading in (unwrapped along the path, ending at the goal yaw exactly). */
+static void aim_yaw(tavn_planner *p, const double *x0, double t_f)
+{
+    int k;
+    double yaw[N + 1], o0, oN, prev = 0.0, d[3];
+    for (k = 0; k < 3; ++k) d[k] = p->x_goal[k] - x0[k];
+    o0 = tavn_wrap(x0[5] - atan2(p->target[1] - x0[1], p->target[0] - x0[0]));
+    oN = tavn_wrap(p->x_goal[5]
+                   - atan2(p->target[1] - p->x_goal[1], p->target[0] - p->x_goal[0]));
+    for (k = 0; k <= N; ++k) {
+        double tau = (double)k / N, sp = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+        double b = atan2(p->target[1] - (x0[1] + sp * d[1]), p->target[0] - (x0[0] + sp * d[0]));
+        b += (1.0 - sp) * o0 + sp * oN;
+        yaw[k] = k == 0 ? x0[5] : prev + tavn_wrap(b - prev);
+        prev = yaw[k];
+    }
+    /* end at the goal yaw as unwrapped next to x0's (it differs by a multiple of 2 pi) */
+    o0 = yaw[N] - p->x_goal[5];
+    for (k = 1; k <= N; ++k) yaw[k] -= (double)k / N * o0;
+    cold_start_yaw(p, x0, t_f, yaw);
 }
 
 int tavn_planner_cold_start(tavn_planner *p, const double *x0, const double *x_goal, double t_f)
@@ -281,13 +317,13 @@ int tavn_planner_cold_start(tavn_planner *p, const double *x0, const double *x_g
     return TAVN_OK;
 }
 
-/* Objective of eq. 4 at (X, U); +Inf when the target leaves the half-space in front. */
+/* Objective of eq. 4 at (X, U) (+Inf if not finite); the image residual is bounded for
+ * any depth, so a target behind the camera costs much but is not refused. */
 static double objective(const tavn_planner *p, double (*X)[NX], double (*U)[NU])
 {
     int k, i;
     double f = 0.0, e, r[2];
     for (k = 0; k < N; ++k) {
-        if (depth(X[k], p->target) < DEPTH_MIN) return HUGE_VAL;
         for (i = 0; i < NX; ++i) {
             e = X[k][i] - p->x_goal[i];
             f += 0.5 * tavn_planner_Q[i] * e * e;
@@ -529,55 +565,32 @@ static int fail(tavn_planner *p, const double *x0, double t_f, int status)
     return (p->status = status);
 }
 
-int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
-                       const double *target_w, double t_f)
+/* Budget spent: the iteration budget, or the deadline on the caller's clock. */
+static int over_budget(const tavn_planner *p, int it, int budget)
+{
+    if (p->iter0 + it >= budget) return 1;
+    return p->clock && p->deadline_us > 0.0
+           && !(p->clock(p->clock_ctx) - p->t_start < p->deadline_us);
+}
+
+/* The SQP from the iterate in p->x, p->u (x_0 = x0, x_N = the goal set): TAVN_OK when
+ * converged, else why not; newton: take Newton steps from the first iteration. */
+static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
-    int s = valid(p), k, i, it, ls, newton = 0, have = -1, polish = 0, precheck, done = 0;
+    int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
-    if (s) return s;
-    p->iter = p->qp_iter = 0;
-    if (!x0 || !x_goal || !target_w) return (p->status = TAVN_ERR_NULL);
-    if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX)))
-        return (p->status = s);
-    for (i = 0; i < NX; ++i) p->x_goal[i] = x_goal[i];
-    p->x_goal[5] = x0[5] + tavn_wrap(x_goal[5] - x0[5]);
-    /* from here on x0 and the goal are valid: every failure stores the PBVS fallback */
-    if ((s = tavn_check_input(target_w, 3)) != 0) return fail(p, x0, t_f, s);
-    if (!tavn_finite(t_f)) return fail(p, x0, t_f, TAVN_ERR_NONFINITE_INPUT);
-    if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return fail(p, x0, t_f, TAVN_ERR_ARGUMENT);
-    for (i = 0; i < 3; ++i) p->target[i] = target_w[i];
-    p->h = t_f / N;
-    if (depth(p->x_goal, target_w) < DEPTH_MIN || depth(x0, target_w) < DEPTH_MIN)
-        return fail(p, x0, t_f, TAVN_ERR_TARGET_BEHIND);
-    if (!p->warm) {
-        cold_start(p, x0, t_f);
-        for (k = 0; k < N; ++k)
-            for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
-    }
-    for (i = 0; i < NX; ++i) {
-        p->x[0][i] = x0[i];
-        p->x[N][i] = p->x_goal[i];
-    }
     f = objective(p, p->x, p->u);
-    if (f == HUGE_VAL && p->warm) {   /* a warm start that loses the target: start cold */
-        cold_start(p, x0, t_f);
-        p->lam_warm = 0;
-        f = objective(p, p->x, p->u);
-    }
-    if (f == HUGE_VAL) {   /* the cold start's attitudes lose it: the level PBVS poses */
-        interpolate(p, x0, t_f);
-        p->lam_warm = 0;
-        f = objective(p, p->x, p->u);
-    }
-    if (f == HUGE_VAL) return fail(p, x0, t_f, TAVN_PLANNER_TARGET_LOST);
+    if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
     p->mu = 0.0;
     p->reg = 0.0;
-    /* a warm start from a converged solve has its multipliers: Newton steps at once */
-    newton = p->warm && p->lam_warm;
-    p->lam_warm = 0;
     for (it = 0; it < TAVN_PLANNER_MAX_ITER; ++it) {
-        if ((s = linearize(p, newton, have == newton)) != 0) return fail(p, x0, t_f, s);
+        if (over_budget(p, it, budget)) {
+            p->iter = p->iter0 + it;
+            p->objective = f;
+            return TAVN_PLANNER_CUT_SHORT;
+        }
+        if ((s = linearize(p, newton, have == newton)) != 0) return s;
         have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
         tavn_qp_set_terminal(&p->qp, c);
@@ -605,7 +618,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
              * Gauss-Newton again until the iterate is closer */
             newton = 0;
             switch_at *= 0.1;
-            if ((s = linearize(p, 0, 0)) != 0) return fail(p, x0, t_f, s);
+            if ((s = linearize(p, 0, 0)) != 0) return s;
             terminal_weight(p, c, 0.0);
             s = tavn_qp_solve(&p->qp, p->st, zero);
             p->qp_iter += p->qp.iter;
@@ -618,7 +631,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             s = tavn_qp_solve(&p->qp, p->st, zero);
             p->qp_iter += p->qp.iter;
         }
-        if (s && s != TAVN_QP_MAX_ITER) return fail(p, x0, t_f, s);
+        if (s && s != TAVN_QP_MAX_ITER) return s;
         dl1 = 0.0;
         dmax = 0.0;
         lam = 0.0;
@@ -645,7 +658,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         p->kkt = kkt;
         p->defect = dmax;
         p->objective = f;
-        p->iter = it;
+        p->iter = p->iter0 + it;
         if (stat <= TAVN_PLANNER_TOL * (1.0 + gmax) && dmax <= FEAS_TOL && s == TAVN_OK) {
             for (k = 0; k <= N; ++k)   /* the multipliers at the solution, for a warm start */
                 for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
@@ -674,9 +687,6 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                 /* the full step: evaluate the model there as the next linearisation needs
                  * it (Newton Hessians with this QP's multipliers if it will use them) */
                 int nx_newton = !precheck && (newton || kkt <= switch_at * (1.0 + gmax));
-                for (k = 0; k < N; ++k)
-                    if (depth(p->xt[k], p->target) < DEPTH_MIN) break;
-                if (k < N) continue;
                 if (nx_newton && !newton && !polish) {
                     /* the switch to Newton steps: the Gauss-Newton full step is often
                      * rejected there, so the merit is tested first with the plain model
@@ -717,6 +727,11 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                     for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
                 if (kkt <= switch_at * (1.0 + gmax)) newton = 1;
                 f = ft;
+                if (dt_l1 <= CUT_FEAS && f < p->fb) {   /* the best feasible iterate */
+                    memcpy(p->xb, p->x, sizeof p->xb);
+                    memcpy(p->ub, p->u, sizeof p->ub);
+                    p->fb = f;
+                }
                 if (precheck && alpha == 1.0) {
                     double g2, d2, t2, k2 = kkt_at(p, p->x, p->u, p->lam, &g2);
                     defects_evaluated(p->x, p->fx, &d2);
@@ -726,7 +741,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                     if (k2 <= TAVN_PLANNER_TOL * (1.0 + g2) && d2 <= FEAS_TOL) {
                         p->kkt = k2 > d2 ? k2 : d2;
                         p->defect = d2;
-                        p->iter = it + 1;
+                        p->iter = p->iter0 + it + 1;
                         done = 1;
                     } else if (k2 <= TAVN_PLANNER_TOL * (1.0 + g2)) {
                         /* stationary, a defect left: one Gauss-Newton step restores
@@ -756,19 +771,140 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             continue;
         }
         if (ls == MAX_BACKTRACK) {
-            p->iter = it + 1;
+            p->iter = p->iter0 + it + 1;
             p->objective = f;
-            return fail(p, x0, t_f, TAVN_PLANNER_LINESEARCH);
+            return TAVN_PLANNER_LINESEARCH;
         }
     }
     p->objective = f;
     if (it == TAVN_PLANNER_MAX_ITER) {
-        p->iter = it;
-        return fail(p, x0, t_f, TAVN_PLANNER_MAX_ITER_REACHED);
+        p->iter = p->iter0 + it;
+        return TAVN_PLANNER_MAX_ITER_REACHED;
     }
-    p->warm = 1;
-    p->lam_warm = 1;
-    return (p->status = TAVN_OK);
+    return TAVN_OK;
+}
+
+/* The start of index st (N_STARTS, see tavn_planner.h; 0, the warm start, is in p->x
+ * already) into p->x, p->u; 0 when it does not exist. */
+static int start_guess(tavn_planner *p, const double *x0, double t_f, int st)
+{
+    int k, i;
+    if (st == 1) {
+        cold_start(p, x0, t_f);
+    } else if (st == 2) {
+        aim_yaw(p, x0, t_f);
+    } else if (st == 3) {
+        interpolate(p, x0, t_f);
+    } else if (st == 4) {
+        double sc, e0[NX], eN[NX];
+        if (!(p->hs > 0.0)) return 0;
+        sc = p->hs / p->h;
+        for (i = 0; i < NX; ++i) {
+            e0[i] = x0[i] - p->xs[0][i];
+            eN[i] = p->x_goal[i] - p->xs[N][i];
+        }
+        for (k = 0; k <= N; ++k) {
+            double w = (double)k / N;
+            for (i = 0; i < NX; ++i) p->x[k][i] = p->xs[k][i] + (1.0 - w) * e0[i] + w * eN[i];
+            for (i = 6; i < 9; ++i) p->x[k][i] = p->xs[k][i] * sc + (1.0 - w) * e0[i] + w * eN[i];
+            if (k < N)
+                for (i = 0; i < NU; ++i)
+                    p->u[k][i] = tavn_clampd(i == 2 ? p->us[k][i] * sc : p->us[k][i],
+                                             tavn_planner_u_min[i], tavn_planner_u_max[i]);
+        }
+    } else {
+        return 0;
+    }
+    return 1;
+}
+
+/* The converged solution has the target behind the camera at a node although x0 has it
+ * in front: it lost the target. */
+static int loses_target(const tavn_planner *p, const double *x0)
+{
+    int k;
+    if (depth(x0, p->target) < DEPTH_MIN) return 0;
+    for (k = 1; k < N; ++k)
+        if (depth(p->x[k], p->target) < DEPTH_MIN) return 1;
+    return 0;
+}
+
+int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
+                       const double *target_w, double t_f)
+{
+    int s = valid(p), k, i, st, last = TAVN_PLANNER_MAX_ITER_REACHED, budget;
+    if (s) return s;
+    p->iter = p->qp_iter = 0;
+    p->start = -1;
+    if (!x0 || !x_goal || !target_w) return (p->status = TAVN_ERR_NULL);
+    if ((s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX)))
+        return (p->status = s);
+    for (i = 0; i < NX; ++i) p->x_goal[i] = x_goal[i];
+    p->x_goal[5] = x0[5] + tavn_wrap(x_goal[5] - x0[5]);
+    /* from here on x0 and the goal are valid: every failure stores the PBVS fallback */
+    if ((s = tavn_check_input(target_w, 3)) != 0) return fail(p, x0, t_f, s);
+    if (!tavn_finite(t_f)) return fail(p, x0, t_f, TAVN_ERR_NONFINITE_INPUT);
+    if (!(t_f > 0.0 && t_f <= TAVN_PLANNER_TF_MAX)) return fail(p, x0, t_f, TAVN_ERR_ARGUMENT);
+    for (i = 0; i < 3; ++i) p->target[i] = target_w[i];
+    p->h = t_f / N;
+    if (depth(p->x_goal, target_w) < DEPTH_MIN) return fail(p, x0, t_f, TAVN_ERR_TARGET_BEHIND);
+    budget = p->budget_iter > 0 ? p->budget_iter : 3 * TAVN_PLANNER_MAX_ITER;
+    p->fb = HUGE_VAL;
+    p->iter0 = 0;
+    p->t_start = p->clock && p->deadline_us > 0.0 ? p->clock(p->clock_ctx) : 0.0;
+    for (st = p->warm ? 0 : 1; st < N_STARTS; ++st) {
+        int newton = st == 0 && p->lam_warm;
+        if (st > 0 && !start_guess(p, x0, t_f, st)) continue;
+        if (st > 0 || !p->lam_warm)
+            for (k = 0; k < N; ++k)
+                for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
+        for (i = 0; i < NX; ++i) {
+            p->x[0][i] = x0[i];
+            p->x[N][i] = p->x_goal[i];
+        }
+        p->lam_warm = 0;
+        s = sqp(p, x0, newton, budget);
+        p->iter0 = p->iter;
+        if (s == TAVN_OK && !loses_target(p, x0)) {
+            memcpy(p->xs, p->x, sizeof p->xs);
+            memcpy(p->us, p->u, sizeof p->us);
+            p->hs = p->h;
+            p->start = st;
+            p->warm = 1;
+            p->lam_warm = 1;
+            return (p->status = TAVN_OK);
+        }
+        last = s == TAVN_OK ? TAVN_PLANNER_TARGET_LOST : s;
+        if (s == TAVN_PLANNER_CUT_SHORT) break;
+    }
+    if (last == TAVN_PLANNER_CUT_SHORT) {
+        if (p->fb == HUGE_VAL) return fail(p, x0, t_f, TAVN_PLANNER_CUT_SHORT_FALLBACK);
+        memcpy(p->x, p->xb, sizeof p->x);
+        memcpy(p->u, p->ub, sizeof p->u);
+        p->objective = p->fb;
+        p->warm = 1;   /* the next solve continues from it */
+        p->lam_warm = 0;
+        return (p->status = TAVN_PLANNER_CUT_SHORT);
+    }
+    return fail(p, x0, t_f, last);
+}
+
+int tavn_planner_set_budget(tavn_planner *p, int max_iterations, double deadline_us,
+                            tavn_planner_clock clock, void *clock_ctx)
+{
+    int s = valid(p);
+    if (s) return s;
+    if (!tavn_finite(deadline_us)) return TAVN_ERR_NONFINITE_INPUT;
+    p->budget_iter = max_iterations > 0 ? max_iterations : 0;
+    p->deadline_us = deadline_us > 0.0 ? deadline_us : 0.0;
+    p->clock = clock;
+    p->clock_ctx = clock_ctx;
+    return TAVN_OK;
+}
+
+int tavn_planner_start_used(const tavn_planner *p)
+{
+    return valid(p) ? -1 : p->start;
 }
 
 int tavn_planner_get_solution(const tavn_planner *p, int k, double *x, double *u)
@@ -794,4 +930,66 @@ int tavn_planner_stats(const tavn_planner *p, int *iterations, double *kkt, doub
     if (defect) *defect = p->defect;
     if (qp_iterations) *qp_iterations = p->qp_iter;
     return TAVN_OK;
+}
+
+/* Minimum time of a 1-D double integrator from distance-to-go d and velocity v (towards
+ * the goal positive) to rest at the goal, accelerating with at most a1 towards the goal
+ * and a2 away from it. */
+static double min_time_1d(double d, double v, double a1, double a2)
+{
+    double vp, o;
+    if (d < 0.0) {   /* mirror: the goal behind */
+        d = -d;
+        v = -v;
+        o = a1;
+        a1 = a2;
+        a2 = o;
+    }
+    if (v > 0.0 && v * v / (2.0 * a2) > d) {   /* overshoots: brake, then come back */
+        o = v * v / (2.0 * a2) - d;
+        vp = sqrt(2.0 * o / (1.0 / a2 + 1.0 / a1));
+        return v / a2 + vp / a2 + vp / a1;
+    }
+    vp = sqrt((2.0 * d + v * v / a1) / (1.0 / a1 + 1.0 / a2));
+    return (vp - v) / a1 + vp / a2;
+}
+
+double tavn_planner_min_tf(const double *x0, const double *x_goal)
+{
+    double g = tavn_planner_g, tr, tp, tilt, ah, aup, adn, dx, dy, dh, ex, ey, t, m, dyaw;
+    int i;
+    if (!x0 || !x_goal) return -1.0;
+    for (i = 0; i < NX; ++i)
+        if (!tavn_finite(x0[i]) || !tavn_finite(x_goal[i])) return -1.0;
+    tr = tavn_planner_k_att[0] * (fabs(tavn_planner_u_min[0]) > fabs(tavn_planner_u_max[0])
+                                  ? fabs(tavn_planner_u_min[0]) : fabs(tavn_planner_u_max[0]));
+    tp = tavn_planner_k_att[1] * (fabs(tavn_planner_u_min[1]) > fabs(tavn_planner_u_max[1])
+                                  ? fabs(tavn_planner_u_min[1]) : fabs(tavn_planner_u_max[1]));
+    if (tr > 1.5) tr = 1.5;
+    if (tp > 1.5) tp = 1.5;
+    /* the largest tilt (both angles at their limits) and the thrust that holds the height */
+    tilt = acos(cos(tr) * cos(tp));
+    ah = g * tan(tilt);
+    m = tavn_planner_u_max[3] * tavn_planner_u_max[3] - g * g;
+    if (m > 0.0 && sqrt(m) < ah) ah = sqrt(m);
+    aup = tavn_planner_u_max[3] - g;
+    adn = g - tavn_planner_u_min[3];
+    if (!(ah > 1e-9) || !(aup > 1e-9)) return TAVN_PLANNER_TF_MAX;
+    if (adn < 1e-9) adn = 1e-9;
+    dx = x_goal[0] - x0[0];
+    dy = x_goal[1] - x0[1];
+    dh = sqrt(dx * dx + dy * dy);
+    ex = dh > 1e-12 ? dx / dh : 1.0;
+    ey = dh > 1e-12 ? dy / dh : 0.0;
+    /* horizontal: along the move and across it (the start's sideways speed to cancel) */
+    t = min_time_1d(dh, x0[6] * ex + x0[7] * ey, ah, ah);
+    m = min_time_1d(0.0, x0[7] * ex - x0[6] * ey, ah, ah);
+    if (m > t) t = m;
+    m = min_time_1d(x_goal[2] - x0[2], x0[8], aup, adn);
+    if (m > t) t = m;
+    dyaw = fabs(tavn_wrap(x_goal[5] - x0[5]));
+    m = dyaw / (fabs(tavn_planner_u_min[2]) > fabs(tavn_planner_u_max[2])
+                ? fabs(tavn_planner_u_min[2]) : fabs(tavn_planner_u_max[2]));
+    if (m > t) t = m;
+    return t;
 }

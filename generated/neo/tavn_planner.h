@@ -13,10 +13,25 @@
  * converged solve also its multipliers, and the next solve takes Newton steps from its
  * first iteration.
  *
+ * Starts: a start that stalls (line search, SQP iteration limit, a failed QP) is not a
+ * failure but a reason to try the next one, in this order: the warm start (if any), the
+ * cold start, the cold start with the yaw held towards the target, the PBVS poses, and
+ * the last converged solution time-scaled to the new t_f (if any).  The image residual is
+ * smooth and bounded for any depth (tavn_gen.model.image_plane_expr), so a start that puts
+ * the target behind the camera is a valid start.  TAVN_PLANNER_TARGET_LOST is returned
+ * only when the converged solution has the target behind the camera (depth < 5 cm) at a
+ * node although it is in front at x0.
+ *
+ * Budget (tavn_planner_set_budget): a total of SQP iterations over all starts and/or a
+ * deadline in microseconds on a caller-supplied clock.  When it runs out the solve
+ * returns TAVN_PLANNER_CUT_SHORT with the best feasible iterate seen (max dynamics
+ * defect and terminal gap <= 1e-6, lowest objective), or TAVN_PLANNER_CUT_SHORT_FALLBACK
+ * with the PBVS interpolation when there was none.
+ *
  * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
- * non-zero status the stored solution is the PBVS interpolation from x0 to x_goal
- * (when x0 and x_goal are valid), so tavn_planner_get_solution always returns a
- * usable, finite fallback.
+ * non-zero status but TAVN_PLANNER_CUT_SHORT the stored solution is the PBVS
+ * interpolation from x0 to x_goal (when x0 and x_goal are valid), so
+ * tavn_planner_get_solution always returns a usable, finite fallback.
  */
 #ifndef TAVN_PLANNER_H
 #define TAVN_PLANNER_H
@@ -24,6 +39,9 @@
 #include "tavn_config.h"
 #include "tavn_status.h"
 #include "tavn_qp.h"
+
+/* A monotonic clock in microseconds, for the planner's deadline (ctx: the caller's). */
+typedef double (*tavn_planner_clock)(void *ctx);
 
 typedef struct tavn_planner {
     tavn_qp qp;
@@ -58,6 +76,20 @@ typedef struct tavn_planner {
     int lam_warm;                            /* lam holds the multipliers of a converged solve */
     int status;
     int magic;
+    /* multi-start and budget (see above) */
+    double xb[TAVN_PLANNER_N + 1][TAVN_NX];  /* best feasible iterate of this solve */
+    double ub[TAVN_PLANNER_N][TAVN_NU];
+    double fb;                               /* its objective (HUGE_VAL: none yet) */
+    double xs[TAVN_PLANNER_N + 1][TAVN_NX];  /* last converged solution ... */
+    double us[TAVN_PLANNER_N][TAVN_NU];
+    double hs;                               /* ... and its step (0: none) */
+    double deadline_us;                      /* per solve, on clock (0: none) */
+    double t_start;
+    tavn_planner_clock clock;
+    void *clock_ctx;
+    int budget_iter;                         /* SQP iterations per solve, all starts */
+    int iter0;                               /* iterations of the earlier starts */
+    int start;                               /* the start that converged (0 warm, 1 cold, ...) */
 } tavn_planner;
 
 int tavn_planner_init(tavn_planner *p);
@@ -78,5 +110,19 @@ int tavn_planner_cold_start(tavn_planner *p, const double *x0, const double *x_g
 int tavn_planner_stats(const tavn_planner *p, int *iterations, double *kkt, double *objective,
                        double *defect, int *qp_iterations);
 int tavn_planner_sizeof(void);
+/* The solve budget, kept until changed: at most max_iterations SQP iterations per solve
+ * over all starts (<= 0: 3 * TAVN_PLANNER_MAX_ITER) and, when clock is not NULL and
+ * deadline_us > 0, at most deadline_us microseconds of clock per solve. */
+int tavn_planner_set_budget(tavn_planner *p, int max_iterations, double deadline_us,
+                            tavn_planner_clock clock, void *clock_ctx);
+/* The start (0 warm, 1 cold, 2 yaw towards the target, 3 PBVS poses, 4 time-scaled last
+ * solution) that produced the last solution, -1 for none. */
+int tavn_planner_start_used(const tavn_planner *p);
+/* The shortest t_f worth trying for the move x0 -> x_goal (s, > 0): rest-to-rest minimum
+ * time of a point mass under the thrust and tilt limits (horizontal, climb, descent,
+ * each from x0's velocity), and of the yaw under the yaw-rate limit, the largest of
+ * them.  A lower bound (attitude lag, drag and coupling ignored): below it no input
+ * sequence within the limits reaches the goal.  Returns -1 on NULL or non-finite input. */
+double tavn_planner_min_tf(const double *x0, const double *x_goal);
 
 #endif

@@ -19,6 +19,10 @@ static const double tavn_planner_R_bc[9] = { 0.0, -0.3420201433256687, 0.9396926
 /* structural non-zeros of the stage Jacobians A, B (column-major), declared to the QP */
 static const unsigned char tavn_planner_A_nz[TAVN_NX * TAVN_NX] = { 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1 };
 static const unsigned char tavn_planner_B_nz[TAVN_NX * TAVN_NU] = { 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1, 1 };
+/* steady-state attitude gains k_roll, k_pitch (the tilt a command holds): min_tf */
+static const double tavn_planner_k_att[2] = { 1.023, 1.024 };
+/* interval length beyond which the Newton Hessian takes the full RK4 substeps */
+static const double tavn_planner_newton_full_h = 0.3225;
 /* gravity (m/s^2): level-hover thrust */
 static const double tavn_planner_g = 9.81;
 

@@ -10,9 +10,11 @@
 #define TAVN_QP_TERMINAL_SINGULAR 3 /* terminal constraint unreachable with the free controls */
 #define TAVN_NONFINITE_RESULT 4   /* a computed quantity was NaN or Inf */
 #define TAVN_MODEL_ERROR 5        /* a generated model function reported an error */
-#define TAVN_PLANNER_TARGET_LOST 6 /* planner: the initial guess puts the target behind the camera */
+#define TAVN_PLANNER_TARGET_LOST 6 /* planner: the solution puts the target behind the camera */
 #define TAVN_PLANNER_LINESEARCH 7 /* planner: no step decreases the merit function */
 #define TAVN_PLANNER_MAX_ITER_REACHED 8 /* planner: SQP iteration limit */
+#define TAVN_PLANNER_CUT_SHORT 9  /* planner: budget spent; the best feasible iterate is stored */
+#define TAVN_PLANNER_CUT_SHORT_FALLBACK 10 /* planner: budget spent before a feasible iterate; PBVS stored */
 /* API errors */
 #define TAVN_ERR_NULL (-1)        /* NULL pointer argument */
 #define TAVN_ERR_RANGE (-2)       /* stage index out of range */

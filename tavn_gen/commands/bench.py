@@ -17,6 +17,9 @@ def add_arguments(p):
     p.add_argument("--random", type=int, default=0, metavar="N",
                    help="planner: also solve N random problems with C and IPOPT and report "
                         "how often they agree (default 0)")
+    p.add_argument("--generator", choices=("bench", "field"), default="bench",
+                   help="planner --random: problems like the bench's (bench) or from any "
+                        "side, target possibly behind the camera at the start (field)")
 
 
 def run(args) -> int:

@@ -34,6 +34,9 @@ def run(args) -> int:
     hz = [0.0] + [check_replan_hz(h) for h in (args.replan or [])]   # ConfigError: exit 2
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
+    from ..feasibility import check_tf
+    for t_f in (sc.t_f_values if args.tf is None else args.tf):   # exit 2 below the bound
+        check_tf(cfg, sc.x0, sc.goal(cfg, None)[0], float(t_f), f"t_f {float(t_f):g}")
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
                          seed=args.seed, lib=args.lib, progress=not args.quiet,

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 
@@ -40,9 +41,13 @@ def run(args) -> int:
     replan = check_replan_hz(args.replan)        # ConfigError: exit 2 before any work
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
+    from ..feasibility import check_tf
+    check_tf(cfg, sc.x0, sc.goal(cfg, None)[0], float(args.tf), "--tf")   # exit 2 below it
     res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
               replan_hz=replan)
     m = res.metrics
+    if res.plan_info.get("fallback_used"):
+        print(f"tavn-gen fly: note: {res.plan_info['note']}", file=sys.stderr)
     print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
           f"{res.wall_s:.2f} s wall (plan: {res.plan_info['solver']}, "

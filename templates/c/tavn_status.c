@@ -9,9 +9,11 @@ const char *tavn_status_string(int status)
     case TAVN_QP_TERMINAL_SINGULAR: return "QP terminal constraint not reachable with the free controls";
     case TAVN_NONFINITE_RESULT: return "non-finite value in the solution";
     case TAVN_MODEL_ERROR: return "model function evaluation failed";
-    case TAVN_PLANNER_TARGET_LOST: return "planner: the initial guess loses the target (behind the camera)";
+    case TAVN_PLANNER_TARGET_LOST: return "planner: the solution loses the target (behind the camera at a node)";
     case TAVN_PLANNER_LINESEARCH: return "planner: line search failed (no decrease of the merit function)";
     case TAVN_PLANNER_MAX_ITER_REACHED: return "planner: SQP iteration limit reached (PBVS fallback stored)";
+    case TAVN_PLANNER_CUT_SHORT: return "planner: cut short by its budget (best feasible iterate stored)";
+    case TAVN_PLANNER_CUT_SHORT_FALLBACK: return "planner: cut short by its budget before a feasible iterate (PBVS fallback stored)";
     case TAVN_ERR_NULL: return "NULL pointer argument";
     case TAVN_ERR_RANGE: return "stage index out of range";
     case TAVN_ERR_NONFINITE_INPUT: return "non-finite (NaN or Inf) input";
