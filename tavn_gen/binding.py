@@ -126,6 +126,13 @@ class Tracker:
         self.init()
 
     @property
+    def backtracks(self) -> int:
+        """Step halvings of the merit line search in the last feedback (tavn_tracker.h)."""
+        f = self.L.fn("tracker_backtracks")
+        f.argtypes, f.restype = [ctypes.c_void_p], ctypes.c_int
+        return int(f(self._t))
+
+    @property
     def handle(self):
         """The struct's address (for C harnesses)."""
         return self._t

@@ -276,6 +276,9 @@ def _as_log(log):
     return FlightLog(mcap_path=p, csv_path=p.with_suffix(".csv")), True
 
 
+REPLAN_ITERATIONS = 30   # SQP iteration budget of one re-plan attempt (C planner)
+
+
 def _replan(cfg, scenario, method, planner, ref, pred, t, t_f, x0, rec):
     """One re-plan at time t from the estimated state x0 (see the module docstring);
     fills ``rec`` and returns the new (Trajectory, accepted) or (None, False)."""
@@ -305,17 +308,23 @@ def _replan(cfg, scenario, method, planner, ref, pred, t, t_f, x0, rec):
     X[-1] = xg
     X[-1, 5] = x0[5] + wrap_angle(xg[5] - x0[5])
     res, err = None, ""
-    for warm in (True, False):              # warm start; one cold retry on failure
-        try:
-            if warm:
-                planner.set_guess(X, U)
-            res = solve_ovs_c(planner, cfg, x0, xg, P_mid, T, warm=warm)
-        except (TrackerError, PlannerError) as e:
-            res, err = None, str(e)
-            continue
-        if res.success:
-            break
-    ok = res is not None and res.success
+    # a re-plan has a budget (deterministic: SQP iterations, REPLAN_ITERATIONS per
+    # attempt); cut short, the planner's best feasible iterate is flown
+    planner.set_budget(REPLAN_ITERATIONS)
+    try:
+        for warm in (True, False):              # warm start; one cold retry on failure
+            try:
+                if warm:
+                    planner.set_guess(X, U)
+                res = solve_ovs_c(planner, cfg, x0, xg, P_mid, T, warm=warm)
+            except (TrackerError, PlannerError) as e:
+                res, err = None, str(e)
+                continue
+            if res.success or res.cut_short:
+                break
+    finally:
+        planner.set_budget(0)
+    ok = res is not None and (res.success or res.cut_short)
     c_ns = getattr(planner, "last_solve_ns", None)
     rec.update(status=res.status if res is not None else f"error: {err}", success=ok,
                iterations=int(res.iterations) if res is not None else -1,

@@ -63,6 +63,7 @@ class PlanResult:
     fallback: Trajectory          # the PBVS interpolation (fly this when success is False)
     solver: str = "ipopt"
     x_goal: np.ndarray = field(default=None)  # the goal as used (yaw unwrapped)
+    cut_short: bool = False       # C planner: budget spent, ``trajectory`` its best feasible iterate
 
     @property
     def pixel_error_norm(self) -> np.ndarray:
@@ -278,6 +279,7 @@ def solve_ovs_c(planner, cfg: Config, x0, x_goal, target_world, t_f: float,
     previous solution).  On a solve failure ``success`` is False and ``trajectory`` is
     the C planner's stored fallback, the PBVS interpolation.
     """
+    from .binding import PLANNER_CUT_SHORT
     x0, xg, P, t_f, _ = _check_problem(cfg, x0, x_goal, target_world, t_f, None)
     if not warm:
         planner.reset()
@@ -297,7 +299,8 @@ def solve_ovs_c(planner, cfg: Config, x0, x_goal, target_world, t_f: float,
     return PlanResult(trajectory=traj, pixels=pix, pixel_error=e, objective=sol.objective,
                       status=sol.message, success=sol.success, iterations=sol.iterations,
                       solve_time_s=dt, constraint_violation=sol.defect, kkt=sol.kkt,
-                      cost_terms=terms, fallback=pbvs, solver="c", x_goal=xg)
+                      cost_terms=terms, fallback=pbvs, solver="c", x_goal=xg,
+                      cut_short=sol.status == PLANNER_CUT_SHORT)
 
 
 def solve_ovs_any(cfg: Config, x0, x_goal, target_world, t_f: float, planner=None

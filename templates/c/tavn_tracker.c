@@ -12,6 +12,8 @@
 #define N TAVN_TRACKER_N
 #define MAGIC 0x7461766e
 #define TWO_PI TAVN_TWO_PI
+#define ARMIJO 0.1          /* sufficient decrease: rejects the overshooting (GN) steps of a 2-cycle */
+#define ALPHA_MIN 1e-3      /* the shortest step fraction the line search tries */
 
 int tavn_tracker_sizeof(void) { return (int)sizeof(tavn_tracker); }
 
@@ -73,6 +75,7 @@ static void reset_plan(tavn_tracker *t, const double *x0)
     if (x0)
         for (i = 0; i < NX; ++i) t->x[0][i] = x0[i];
     t->prepared = 0;
+    t->ls_ok = 0;
 }
 
 int tavn_tracker_init(tavn_tracker *t)
@@ -117,6 +120,7 @@ int tavn_tracker_set_reference(tavn_tracker *t, int k, const double *x_ref, cons
     if (k < N)
         for (i = 0; i < NU; ++i) t->u_ref[k][i] = u_ref[i];
     t->prepared = 0;
+    t->ls_ok = 0;
     return TAVN_OK;
 }
 
@@ -128,6 +132,7 @@ int tavn_tracker_set_disturbance(tavn_tracker *t, const double *f_ext)
     if ((s = tavn_check_input(f_ext, 3)) != 0) return s;
     for (i = 0; i < 3; ++i) t->f_ext[i] = f_ext[i];
     t->prepared = 0;
+    t->ls_ok = 0;
     return TAVN_OK;
 }
 
@@ -146,6 +151,7 @@ int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double
     if (u)
         for (i = 0; i < NU; ++i) t->u[k][i] = u[i];
     t->prepared = 0;
+    t->ls_ok = 0;
     return TAVN_OK;
 }
 
@@ -167,7 +173,7 @@ static int eval_stage(const double *x, const double *u, const double *f, double 
 int tavn_tracker_preparation(tavn_tracker *t)
 {
     int s = valid(t), k, i;
-    double xn[NX];
+    double xn[NX], f = 0.0, cl1 = 0.0;
     if (s) return s;
     t->prepared = 0;
     for (k = 0; k <= N; ++k) {
@@ -177,12 +183,17 @@ int tavn_tracker_preparation(tavn_tracker *t)
             double e = t->x[k][i] - t->x_ref[k][i];
             if (i == 5) e = tavn_wrap(e);   /* yaw reference unwrapped next to the plan's yaw */
             c->q[i] = w[i] * e;
+            f += c->q[i] * e;
         }
         if (k == N) break;
         if ((s = eval_stage(t->x[k], t->u[k], t->f_ext, xn, c->A, c->B)) != 0) return s;
-        for (i = 0; i < NX; ++i) c->b[i] = xn[i] - t->x[k + 1][i];
+        for (i = 0; i < NX; ++i) {
+            c->b[i] = xn[i] - t->x[k + 1][i];
+            cl1 += fabs(c->b[i]);
+        }
         for (i = 0; i < NU; ++i) {
             c->r[i] = tavn_tracker_R[i] * (t->u[k][i] - t->u_ref[k][i]);
+            f += c->r[i] * (t->u[k][i] - t->u_ref[k][i]);
             c->lb[i] = tavn_tracker_u_min[i] - t->u[k][i];
             c->ub[i] = tavn_tracker_u_max[i] - t->u[k][i];
             if (c->lb[i] > 0.0) c->lb[i] = 0.0;
@@ -191,15 +202,106 @@ int tavn_tracker_preparation(tavn_tracker *t)
         if (!finite_block(c->A, NX * NX) || !finite_block(c->B, NX * NU) || !finite_block(c->b, NX))
             return TAVN_NONFINITE_RESULT;
     }
+    t->f_cur = 0.5 * f;
+    t->c_cur = cl1;
     s = tavn_qp_factor(&t->qp, t->st);
     if (s) return s;
     t->prepared = 1;
     return TAVN_OK;
 }
 
+/* Repeated step at the same x0: while the merit at the prepared plan is not below the
+ * Armijo line of the last step, halve that step (plan = its start + alpha step) and
+ * prepare there again. */
+static int line_search(tavn_tracker *t)
+{
+    int k, i, s;
+    double phi = t->f_cur + t->mu * t->c_cur;
+    while (!(phi <= t->phi_l + ARMIJO * t->alpha * t->dphi_l) && t->alpha > ALPHA_MIN
+           && t->dphi_l < -1e-12 * (1.0 + fabs(t->phi_l))) {
+        t->alpha *= 0.5;
+        for (k = 0; k <= N; ++k) {
+            for (i = 0; i < NX; ++i) t->x[k][i] = t->xl[k][i] + t->alpha * t->sx[k][i];
+            if (k < N)
+                for (i = 0; i < NU; ++i)
+                    t->u[k][i] = tavn_clampd(t->ul[k][i] + t->alpha * t->su[k][i],
+                                             tavn_tracker_u_min[i], tavn_tracker_u_max[i]);
+        }
+        if ((s = tavn_tracker_preparation(t)) != 0) return s;
+        phi = t->f_cur + t->mu * t->c_cur;
+        t->backtracks++;
+    }
+    return TAVN_OK;
+}
+
+/* Before a step from the prepared plan at x0 (= its x_0): remember its start, the l1
+ * penalty (above the QP's costates) and the merit and its derivative along the step.
+ * repeated: the last step was on this problem; a step that reverses it (cosine below
+ * -1/2: a Gauss-Newton 2-cycle, where near the solution the merit changes at rounding
+ * level only) is damped to half its length. */
+static void remember_step(tavn_tracker *t, const double *x0, int repeated)
+{
+    int k, i;
+    double lmax = 0.0, d = 0.0, dot = 0.0, n0 = 0.0, n1 = 0.0;
+    if (repeated) {
+        for (k = 0; k <= N; ++k) {
+            for (i = 0; i < NX; ++i) {
+                dot += t->sx[k][i] * t->st[k].dx[i];
+                n0 += t->sx[k][i] * t->sx[k][i];
+                n1 += t->st[k].dx[i] * t->st[k].dx[i];
+            }
+            if (k < N)
+                for (i = 0; i < NU; ++i) {
+                    dot += t->su[k][i] * t->st[k].du[i];
+                    n0 += t->su[k][i] * t->su[k][i];
+                    n1 += t->st[k].du[i] * t->st[k].du[i];
+                }
+        }
+    }
+    for (k = 1; k <= N; ++k)
+        for (i = 0; i < NX; ++i)
+            if (fabs(t->st[k].lam[i]) > lmax) lmax = fabs(t->st[k].lam[i]);
+    if (t->mu < 1.1 * lmax) t->mu = 2.0 * lmax;
+    for (k = 0; k <= N; ++k) {
+        for (i = 0; i < NX; ++i) {
+            t->xl[k][i] = t->x[k][i];
+            t->sx[k][i] = t->st[k].dx[i];
+            d += t->st[k].q[i] * t->st[k].dx[i];
+        }
+        if (k < N)
+            for (i = 0; i < NU; ++i) {
+                t->ul[k][i] = t->u[k][i];
+                t->su[k][i] = t->st[k].du[i];
+                d += t->st[k].r[i] * t->st[k].du[i];
+            }
+    }
+    for (i = 0; i < NX; ++i) t->x0l[i] = x0[i];
+    t->phi_l = t->f_cur + t->mu * t->c_cur;
+    t->dphi_l = d - t->mu * t->c_cur;
+    t->alpha = 1.0;
+    t->ls_ok = tavn_finite(t->phi_l) && tavn_finite(t->dphi_l);
+    if (repeated && dot < -0.5 * sqrt(n0 * n1)) {
+        for (k = 0; k <= N; ++k) {
+            for (i = 0; i < NX; ++i) t->st[k].dx[i] *= 0.5;
+            if (k < N)
+                for (i = 0; i < NU; ++i) t->st[k].du[i] *= 0.5;
+        }
+        t->alpha = 0.5;
+        t->backtracks++;
+    }
+}
+
+static int same_vec(const double *a, const double *b, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (a[i] != b[i]) return 0;
+    return 1;
+}
+
 int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
 {
-    int s = valid(t), k, i;
+    int s = valid(t), k, i, repeated;
     double dx0[NX], m;
     if (s) {
         if (u0) hover(u0);
@@ -209,7 +311,10 @@ int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
     fallback(t, u0);
     if (!x0) return (t->status = TAVN_ERR_NULL);
     if ((s = tavn_check_input(x0, NX)) != 0) return (t->status = s);
+    t->backtracks = 0;
     if (!t->prepared) s = tavn_tracker_preparation(t);
+    repeated = s == TAVN_OK && t->ls_ok && same_vec(x0, t->x0l, NX) && same_vec(x0, t->x[0], NX);
+    if (repeated) s = line_search(t);   /* the same problem as the last step: test its merit */
     if (s == TAVN_OK) {
         /* the plan's yaw follows x0 by whole turns (the model and the cost are 2 pi periodic) */
         m = floor((x0[5] - t->x[0][5]) / TWO_PI + 0.5);
@@ -219,6 +324,8 @@ int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
         s = tavn_qp_solve_factored(&t->qp, t->st, dx0);
     }
     t->prepared = 0;
+    t->ls_ok = 0;
+    if (s == TAVN_OK && same_vec(x0, t->x[0], NX)) remember_step(t, x0, repeated);
     if (s == TAVN_QP_MAX_ITER) {
         /* keep the plan and send its first input (set by fallback() above); the QP's
          * active-set guess has moved on, so the next tick continues from it */
@@ -261,6 +368,7 @@ int tavn_tracker_shift(tavn_tracker *t)
     if (eval_stage(t->x[N - 1], t->u[N - 1], t->f_ext, xn, 0, 0) == TAVN_OK && tavn_finite_vec(xn, NX))
         for (i = 0; i < NX; ++i) t->x[N][i] = xn[i];
     t->prepared = 0;
+    t->ls_ok = 0;
     return TAVN_OK;
 }
 
@@ -283,4 +391,9 @@ int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback_m
     if (iterations) *iterations = t->qp.iter;
     if (fallback_mode) *fallback_mode = t->qp.fallback;
     return TAVN_OK;
+}
+
+int tavn_tracker_backtracks(const tavn_tracker *t)
+{
+    return valid(t) ? 0 : t->backtracks;
 }

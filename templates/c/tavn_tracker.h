@@ -10,6 +10,12 @@
  * references or disturbance after preparation makes feedback prepare again.
  * Callers whose tick equals TAVN_TRACKER_DT call tavn_tracker_shift() after each step.
  *
+ * Repeated steps at the same x0 (with no new references, disturbance, guess or shift in
+ * between, as the start-up iterations do) are an SQP on the OCP, globalised by a
+ * backtracking line search on the l1 merit cost + mu |defects|_1: the merit at the new
+ * iterate comes with the next preparation (which the tick needs anyway); only when the
+ * full step did not decrease it is the step halved (one more preparation per halving).
+ * A normal tick (x0 changed) skips the test and keeps its cost.
  * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
  * non-zero status u0 is finite, inside the bounds and safe: the first input of the
  * current (shifted previous) plan, which a failed solve leaves in place, else level
@@ -33,6 +39,18 @@ typedef struct tavn_tracker {
     int prepared;      /* linearisation and factorisation match the plan and data */
     int status;        /* status of the last feedback */
     int magic;
+    /* merit line search of repeated steps at one x0 (see above) */
+    double xl[TAVN_TRACKER_N + 1][TAVN_NX];  /* the iterate the last step started from */
+    double ul[TAVN_TRACKER_N][TAVN_NU];
+    double sx[TAVN_TRACKER_N + 1][TAVN_NX];  /* the last step */
+    double su[TAVN_TRACKER_N][TAVN_NU];
+    double x0l[TAVN_NX];                     /* its x0 */
+    double phi_l, dphi_l;                    /* merit at xl and its derivative along the step */
+    double mu;                               /* l1 penalty */
+    double alpha;                            /* fraction of the step taken */
+    double f_cur, c_cur;                     /* cost and l1 defects at the prepared plan */
+    int ls_ok;                               /* xl, sx belong to this problem */
+    int backtracks;                          /* step halvings in the last feedback */
 } tavn_tracker;
 
 int tavn_tracker_init(tavn_tracker *t);
@@ -48,5 +66,7 @@ int tavn_tracker_set_guess(tavn_tracker *t, int k, const double *x, const double
 /* Active-set iterations and fallback mode (0 none, else the QP's fallback path) of the last QP. */
 int tavn_tracker_qp_info(const tavn_tracker *t, int *iterations, int *fallback);
 int tavn_tracker_sizeof(void);
+/* Step halvings of the merit line search in the last feedback (0 on a normal tick). */
+int tavn_tracker_backtracks(const tavn_tracker *t);
 
 #endif
