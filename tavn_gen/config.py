@@ -268,6 +268,9 @@ class OnboardConfig:
                                 doc="largest re-plan rate set_mission accepts (Hz)")
     replan_min_remaining: float = _opt(1.0, lo=0.0, hi=1000.0,
                                        doc="no re-plan when less than this remains (s)")
+    replan_max_iterations: int = _opt(30, lo=1, hi=10000,
+                                      doc="SQP iteration budget of one re-plan attempt; cut "
+                                          "short, the planner's best feasible iterate is flown")
     init_iterations: int = _opt(10, lo=0, hi=1000,
                                 doc="RTI iterations at start-up (first tick of a mode)")
     meas_std: tuple = _opt((0.1, 0.1, 0.05, 0.02), lo=0.0, hi=100.0, lo_open=True, length=4,

@@ -10,6 +10,7 @@
 #define TAVN_ONBOARD_REPLAN_HZ 0.0              /* default re-plan rate (Hz), 0 = plan once */
 #define TAVN_ONBOARD_REPLAN_HZ_MAX 20.0         /* largest rate set_mission accepts (Hz) */
 #define TAVN_ONBOARD_REPLAN_MIN_REMAINING 1.0  /* s: no re-plan with less time left */
+#define TAVN_ONBOARD_REPLAN_MAX_ITER 30        /* SQP budget of one re-plan attempt */
 #define TAVN_ONBOARD_INIT_ITERATIONS 10          /* RTI iterations at start-up */
 #define TAVN_ONBOARD_SAFE_THRUST 9.81           /* m/s^2, level attitude */
 #define TAVN_ONBOARD_G 9.81                     /* gravity: hover thrust of the references */

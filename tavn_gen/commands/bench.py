@@ -23,6 +23,9 @@ def add_arguments(p):
     p.add_argument("--image-weight", type=float, default=None, metavar="W",
                    help="tracker: also time the perception-aware tracker (tracker.image_weight "
                         "= W, a target in view) on the same flight, against the plain one")
+    p.add_argument("--generator", choices=("bench", "field"), default="bench",
+                   help="planner --random: problems like the bench's (bench) or from any "
+                        "side, target possibly behind the camera at the start (field)")
 
 
 def run(args) -> int:

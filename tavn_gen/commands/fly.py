@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 
@@ -65,6 +66,8 @@ def run(args) -> int:
     cfg.require("plant", "`tavn-gen fly`")
     cfg.require("sensors", "`tavn-gen fly`")
     sc = load_scenario(args.scenario)
+    from ..feasibility import check_tf
+    check_tf(cfg, sc.x0, sc.goal(cfg, None)[0], float(args.tf), "--tf")   # exit 2 below it
     if args.runner == "process":
         from ..flight import ConfigError
         from ..sil import fly_process
@@ -80,6 +83,9 @@ def run(args) -> int:
         res = fly(cfg, sc, args.method, args.tf, seed=args.seed, lib=args.lib, log=args.log,
                   replan_hz=replan, plan_latency=args.plan_latency)
     m = res.metrics
+    if res.plan_info.get("fallback_from"):
+        print(f"tavn-gen fly: note: the OVS plan failed ({res.plan_info['fallback_from']}) "
+              f"for t_f = {res.t_f:g} s: flying the PBVS fallback", file=sys.stderr)
     print(f"{res.method.upper()} flight, scenario {sc.name}, t_f = {res.t_f:g} s, "
           f"s_nom = {res.s_nom:.2f} m/s, seed {res.seed}: {res.t.size} ticks in "
           f"{res.wall_s:.2f} s wall (plan: {res.plan_info['solver']}"
