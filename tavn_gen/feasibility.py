@@ -65,7 +65,7 @@ def min_tf(cfg: Config, x0, x_goal) -> float:
     return float(t)
 
 
-def check_tf(cfg: Config, x0, x_goal, t_f: float, what: str = "t_f") -> float:
+def check_min_tf(cfg: Config, x0, x_goal, t_f: float, what: str = "t_f") -> float:
     """t_f, or :class:`InfeasibleTimeError` (one line, with the figure) below :func:`min_tf`."""
     t_min = min_tf(cfg, x0, x_goal)
     if t_f < t_min:

@@ -307,21 +307,22 @@ class ProblemRefused(PlannerError, ConfigError):
     """The problem itself is invalid (the CLI exits 2): no solver is tried on it."""
 
 
-START_DEPTH_MIN = 0.05   # m: as the C planner, the target this far in front of the camera
+START_RANGE_MIN = 0.3   # m: a start with the camera this near the target is at the target
 
 
 def _check_start_view(cfg: Config, x0, target_world) -> None:
-    """ProblemRefused when the target is not START_DEPTH_MIN in front of the camera at x0
-    (the C planner's -7): a start at the target position has no view to optimise."""
+    """ProblemRefused when the camera is within START_RANGE_MIN of the target at x0: a
+    start at the target position has no view to optimise.  A start facing away from the
+    target is a valid problem (the image residual is bounded behind the camera)."""
     x = np.asarray(x0, float).ravel()
     P = np.asarray(target_world, float).ravel()
     if x.shape != (NX,) or P.shape != (3,) or not (np.isfinite(x).all() and np.isfinite(P).all()):
         return                                   # the solvers' own checks name the input
-    z = Camera.from_config(cfg).point_in_camera(x, P)[2]
-    if not z >= START_DEPTH_MIN:
-        raise ProblemRefused(f"x0: the target {P.round(3).tolist()} is {z:.3g} m in front of "
-                             f"the camera at the start; allowed >= {START_DEPTH_MIN:g} m "
-                             "(no OVS plan is computed)")
+    r = float(np.linalg.norm(Camera.from_config(cfg).point_in_camera(x, P)))
+    if not r >= START_RANGE_MIN:
+        raise ProblemRefused(f"x0: the target {P.round(3).tolist()} is {r:.3g} m from the "
+                             f"camera at the start; allowed >= {START_RANGE_MIN:g} m (a start "
+                             "at the target: no OVS plan is computed)")
 
 
 def solve_ovs_any(cfg: Config, x0, x_goal, target_world, t_f: float, planner=None

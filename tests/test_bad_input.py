@@ -216,19 +216,14 @@ def test_start_at_the_target_is_refused_not_solved_by_ipopt(neo_build, tmp_path)
     sc.write_text(yaml.safe_dump(d))
     out = tmp_path / "plan.json"
     r = _cli("plan", "--tf", "5", "--scenario", str(sc), "--out", str(out), cwd=tmp_path)
-    line = _one_line_exit_2(r, "x0", "in front of the camera")
+    line = _one_line_exit_2(r, "x0", "from the camera", "at the target")
     assert "IPOPT" not in line and not out.exists()
-    # the C planner itself refuses it with -7 (target behind the camera)
-    from tavn_gen.binding import Library, Planner, TrackerError
-    from tavn_gen.scenario import load_scenario as ls
-    scen = ls(sc)
+    scen = load_scenario(sc)
     cfg = load_config()
-    pl = Planner(Library(str(neo_build)))
     xg, Pw = scen.goal(cfg)
-    with pytest.raises(TrackerError) as e:
-        pl.solve(scen.x0, xg, Pw, 5.0)
-    assert e.value.status == -7
     # and the Python entry point refuses it for IPOPT alone too
     from tavn_gen.planner import ProblemRefused, solve_ovs_any
-    with pytest.raises(ProblemRefused):
-        solve_ovs_any(cfg, scen.x0, xg, Pw, 5.0, None)
+    from tavn_gen.binding import Library, Planner
+    for planner in (None, Planner(Library(str(neo_build)))):    # IPOPT alone, and C first
+        with pytest.raises(ProblemRefused):
+            solve_ovs_any(cfg, scen.x0, xg, Pw, 5.0, planner)

@@ -50,9 +50,16 @@ def test_fly_bad_scenario_is_one_line_exit_2(tmp_path):
 @pytest.mark.parametrize("cmd", [["fly", "--method", "ovs", "--tf", "1.5"],
                                  ["experiment", "--tf", "5.1", "1.5", "--trials", "1"]])
 def test_t_f_below_the_shortest_feasible_time_is_one_line_exit_2(tmp_path, cmd):
-    """fly/experiment refuse a t_f below tavn_gen.feasibility.min_tf (quad: 3.29 s for
-    paper-sim) before any flight, naming the figure."""
+    """fly/experiment refuse a t_f below tavn_gen.feasibility.min_tf (quad: about 3.3 s for
+    paper-sim; the figure itself is checked against the C planner's in test_planner_c)
+    before any flight, naming the figure."""
+    from tavn_gen.config import load_config
+    from tavn_gen.feasibility import min_tf
+    from tavn_gen.scenario import load_scenario
+    cfg, sc = load_config("quad"), load_scenario("paper-sim")
+    t_min = min_tf(cfg, sc.x0, sc.goal(cfg, None)[0])
+    assert 3.0 < t_min < 3.5
     r = _cli(*cmd, "--config", "quad", cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "1.5 s" in lines[0] and "3.29 s" in lines[0], r.stderr
+    assert len(lines) == 1 and "1.5 s" in lines[0] and f"{t_min:.2f} s" in lines[0], r.stderr

@@ -74,9 +74,9 @@ def run(args) -> int:
     cfg.require("plant", "`tavn-gen experiment`")
     cfg.require("sensors", "`tavn-gen experiment`")
     sc = load_scenario(args.scenario)
-    from ..feasibility import check_tf
+    from ..feasibility import check_min_tf
     for t_f in (sc.t_f_values if args.tf is None else args.tf):   # exit 2 below the bound
-        check_tf(cfg, sc.x0, sc.goal(cfg, None)[0], float(t_f), f"t_f {float(t_f):g}")
+        check_min_tf(cfg, sc.x0, sc.goal(cfg, None)[0], float(t_f), f"t_f {float(t_f):g}")
     out = args.out or f"results/{sc.name}"
     res = run_experiment(cfg, sc, t_f_values=args.tf, trials=args.trials, jobs=args.jobs,
                          seed=args.seed, lib=args.lib, progress=not args.quiet,

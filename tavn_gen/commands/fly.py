@@ -66,8 +66,8 @@ def run(args) -> int:
     cfg.require("plant", "`tavn-gen fly`")
     cfg.require("sensors", "`tavn-gen fly`")
     sc = load_scenario(args.scenario)
-    from ..feasibility import check_tf
-    check_tf(cfg, sc.x0, sc.goal(cfg, None)[0], float(args.tf), "--tf")   # exit 2 below it
+    from ..feasibility import check_min_tf
+    check_min_tf(cfg, sc.x0, sc.goal(cfg, None)[0], float(args.tf), "--tf")   # exit 2 below it
     if args.runner == "process":
         from ..flight import ConfigError
         from ..sil import fly_process

@@ -148,8 +148,8 @@ def run(args) -> int:
         check_out_file("--plot", args.plot)
     cfg = load_config(args.config)
     scen = load_scenario(args.scenario)
-    from ..feasibility import check_tf
-    check_tf(cfg, scen.x0, scen.goal(cfg, None)[0], float(tf), "--tf")   # exit 2 below it
+    from ..feasibility import check_min_tf
+    check_min_tf(cfg, scen.x0, scen.goal(cfg, None)[0], float(tf), "--tf")   # exit 2 below it
     doc, ok = build_document(cfg, scen, args.method, float(tf), args.seed, args.solver)
     out.write_text(json.dumps(doc, indent=1) + "\n")
     if args.plot is not None:
