@@ -171,3 +171,18 @@ def test_bad_inputs(cfg, problem, kw, words):
     assert isinstance(ei.value, ValueError)
     for w in words:
         assert w in str(ei.value), (w, str(ei.value))
+
+
+def test_failed_ovs_flies_the_pbvs_fallback_and_says_so(cfg):
+    """Above the shortest feasible time (2.84 s here) but too short for the OVS NLP, the
+    flight's plan is the PBVS interpolation, marked as such, instead of an error."""
+    from tavn_gen.feasibility import min_tf
+    from tavn_gen.flight import make_plan
+    from tavn_gen.pbvs import interpolate
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg, None)
+    assert min_tf(cfg, sc.x0, xg) < 3.2
+    traj, info = make_plan(cfg, "ovs", sc.x0, xg, P, 3.2)
+    assert info["fallback_used"] and not info["success"] and "PBVS fallback" in info["note"]
+    ref = interpolate(sc.x0, xg, 3.2, cfg.planner.N, g=cfg.model.g)
+    assert np.allclose(traj.x[:, :3], ref.x[:, :3]) and np.allclose(traj.u, ref.u)

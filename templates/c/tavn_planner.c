@@ -584,7 +584,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
     p->mu = 0.0;
     p->reg = 0.0;
-    for (it = 0; it < TAVN_PLANNER_MAX_ITER; ++it) {
+    for (it = 0;; ++it) {   /* a start that makes progress keeps the whole budget */
         if (over_budget(p, it, budget)) {
             p->iter = p->iter0 + it;
             p->objective = f;
@@ -777,10 +777,6 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
     }
     p->objective = f;
-    if (it == TAVN_PLANNER_MAX_ITER) {
-        p->iter = p->iter0 + it;
-        return TAVN_PLANNER_MAX_ITER_REACHED;
-    }
     return TAVN_OK;
 }
 

@@ -13,8 +13,8 @@
  * converged solve also its multipliers, and the next solve takes Newton steps from its
  * first iteration.
  *
- * Starts: a start that stalls (line search, SQP iteration limit, a failed QP) is not a
- * failure but a reason to try the next one, in this order: the warm start (if any), the
+ * Starts: a start runs while it makes progress, up to the whole budget; one that stalls
+ * (line search, a failed QP) is not a failure but a reason to try the next, in this order: the warm start (if any), the
  * cold start, the cold start with the yaw held towards the target, the PBVS poses, and
  * the last converged solution time-scaled to the new t_f (if any).  The image residual is
  * smooth and bounded for any depth (tavn_gen.model.image_plane_expr), so a start that puts
@@ -22,9 +22,10 @@
  * only when the converged solution has the target behind the camera (depth < 5 cm) at a
  * node although it is in front at x0.
  *
- * Budget (tavn_planner_set_budget): a total of SQP iterations over all starts and/or a
- * deadline in microseconds on a caller-supplied clock.  When it runs out the solve
- * returns TAVN_PLANNER_CUT_SHORT with the best feasible iterate seen (max dynamics
+ * Budget (tavn_planner_set_budget): a total of SQP iterations over all starts (default
+ * 3 * TAVN_PLANNER_MAX_ITER) and/or a deadline in microseconds on a caller-supplied
+ * clock.  When it runs out (the only iteration limit: TAVN_PLANNER_MAX_ITER_REACHED is
+ * no longer returned) the solve returns TAVN_PLANNER_CUT_SHORT with the best feasible iterate seen (max dynamics
  * defect and terminal gap <= 1e-6, lowest objective), or TAVN_PLANNER_CUT_SHORT_FALLBACK
  * with the PBVS interpolation when there was none.
  *
