@@ -594,8 +594,8 @@ int tavn_onboard_plan_solve(tavn_onboard *o)
         in->status = TAVN_OK;
         return TAVN_OK;
     }
-    /* a re-plan has a budget (deterministic: SQP iterations); cut short, the planner's
-     * best feasible iterate is flown.  The first plan has the planner's own limit. */
+    /* a re-plan has a budget (deterministic: SQP iterations), the first plan the planner's
+     * own; cut short, the planner's best feasible iterate is flown */
     tavn_planner_set_budget(&o->planner, first ? 0 : TAVN_ONBOARD_REPLAN_MAX_ITER, 0.0, NULL, NULL);
     for (attempt = 0; attempt < 2; ++attempt) {
         int warm = attempt == 0 && !first;
@@ -613,13 +613,13 @@ int tavn_onboard_plan_solve(tavn_onboard *o)
         s = tavn_planner_solve(&o->planner, in->x0, goal, in->target_mid, p->T);
         in->status = s;
         tavn_planner_stats(&o->planner, &in->iterations, NULL, &in->objective, NULL, NULL);
-        if (s == TAVN_OK || (s == TAVN_PLANNER_CUT_SHORT && !first)) {
+        if (s == TAVN_OK || s == TAVN_PLANNER_CUT_SHORT) {
             in->warm = warm;
             break;
         }
     }
     tavn_planner_set_budget(&o->planner, 0, 0.0, NULL, NULL);
-    if (s == TAVN_OK || (s == TAVN_PLANNER_CUT_SHORT && !first)) {
+    if (s == TAVN_OK || s == TAVN_PLANNER_CUT_SHORT) {   /* cut short: its best feasible iterate */
         for (k = 0; k <= NP; ++k)
             tavn_planner_get_solution(&o->planner, k, p->x[k], k < NP ? p->u[k] : NULL);
         p->method = TAVN_ONBOARD_OVS;
