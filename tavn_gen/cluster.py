@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+from asyncio import CancelledError
 import os
 import threading
 import uuid
@@ -237,10 +238,12 @@ def run_flights(client, jobs: list[FlightJob], progress=None, retries: int = 1,
             i, _ = futures[f.key]
             if i in results or i in errors:          # never counted twice
                 raise ClusterError(f"flight {i} completed twice")
-            if f.status == "finished":
+            # result() rather than the status at this instant: a finished flight whose
+            # worker dies before its result is fetched is recomputed by the scheduler, and
+            # result() waits for that; it raises only for a flight that finally failed
+            try:
                 results[i] = f.result()
-            else:
-                exc = f.exception()
+            except (Exception, CancelledError) as exc:  # noqa: BLE001 - reported per flight
                 errors[i] = f"{type(exc).__name__}: {exc}"
             if progress is not None:
                 progress.update(note=note(jobs[i], results.get(i)) if note else "")
