@@ -380,7 +380,8 @@ class Planner:
         sig = {"init": [vp], "reset": [vp], "solve": [vp, _D, _D, _D, dp],
                "get_solution": [vp, ip, _D, _D], "set_guess": [vp, ip, _D, _D],
                "cold_start": [vp, _D, _D, dp],
-               "stats": [vp, ctypes.POINTER(ip), _D, _D, _D, ctypes.POINTER(ip)]}
+               "stats": [vp, ctypes.POINTER(ip), _D, _D, _D, ctypes.POINTER(ip)],
+               "set_disturbance": [vp, _D]}
         self._f = {}
         for name, args in sig.items():
             f = getattr(L.lib, f"{p}_planner_{name}")
@@ -410,6 +411,11 @@ class Planner:
             ua = _vec(U[k], self.nu, "U[k]") if k < self.N else None
             self.L.check("planner_set_guess", self._f["set_guess"](
                 self._p, k, _ptr(xa), _NULL if ua is None else _ptr(ua)))
+
+    def set_disturbance(self, f_ext):
+        """The external force per unit mass (world, m/s²) in the planner's dynamics."""
+        f = _vec(f_ext, 3, "f_ext")
+        self.L.check("planner_set_disturbance", self._f["set_disturbance"](self._p, _ptr(f)))
 
     def solve(self, x0, x_goal, target_w, t_f: float) -> PlannerSolution:
         """Solve eq. 4; solve outcomes come back in ``status``, API errors raise."""
@@ -475,7 +481,7 @@ def onboard_structs(nx: int):
                     ("target_final", d * 3), ("target_velocity", d * 3), ("target_mid", d * 3),
                     ("objective", d)] + [(n, i) for n in (
                         "kind", "first", "solved", "accepted", "warm", "cold_retry", "fallback",
-                        "status", "iterations", "seq")]
+                        "status", "iterations", "seq")] + [("f_ext", d * 3)]
     return Stats, PlanInfo
 
 
@@ -515,7 +521,9 @@ class Onboard:
                "stats_get": [vp, vp], "plan_info_get": [vp, vp],
                "plan_node": [vp, ip, _D, _D, _D, _D], "last_reference": [vp, _D, _D, _D],
                "target": [vp, dp, _D, _D, _D, _D], "goal": [vp, _D, _D, dp, dp, _D],
-               "references": [vp, dp, _D, _D], "sizeof_stats": [], "sizeof_plan_info": []}
+               "references": [vp, dp, _D, _D], "sizeof_stats": [], "sizeof_plan_info": [],
+               "equilibrium": [_D, dp, _D, _D, _D, _D],
+               "goal_wind": [vp, _D, _D, dp, dp, _D, _D, _D], "image_target": [vp, _D]}
         self._f = {}
         for name, args in sig.items():
             f = getattr(L.lib, f"{p}_onboard_{name}")
@@ -640,6 +648,29 @@ class Onboard:
         self.L.check("onboard_goal", self._f["goal"](self._o, _ptr(Pa), _ptr(va), float(facing),
                                                       float(yaw_rate), _ptr(g)))
         return g
+
+    def equilibrium(self, f_ext, yaw: float, velocity=(0.0, 0.0, 0.0)):
+        """(status, roll, pitch, thrust): the C equilibrium attitude holding f_ext."""
+        out = np.zeros(3)
+        fa, va = _vec(f_ext, 3, "f_ext"), _vec(velocity, 3, "velocity")
+        D = ctypes.POINTER(ctypes.c_double)
+        ptrs = [ctypes.cast(out.ctypes.data + 8 * i, D) for i in range(3)]
+        st = self._f["equilibrium"](_ptr(fa), float(yaw), _ptr(va), *ptrs)
+        return int(st), float(out[0]), float(out[1]), float(out[2])
+
+    def goal_wind(self, P, v, facing: float, yaw_rate: float, f_ext):
+        """(status, goal (nx), u_goal (nu)): the wind-aware eq. 3 goal of the core."""
+        g, u = np.empty(self.nx), np.empty(self.nu)
+        Pa, va, fa = _vec(P, 3, "P"), _vec(v, 3, "v"), _vec(f_ext, 3, "f_ext")
+        st = self._f["goal_wind"](self._o, _ptr(Pa), _ptr(va), float(facing), float(yaw_rate),
+                                  _ptr(fa), _ptr(g), _ptr(u))
+        return int(st), g, u
+
+    def image_target(self):
+        """The target the tracker's perception-aware term holds (None: none set)."""
+        P = np.empty(3)
+        st = self._f["image_target"](self._o, _ptr(P))
+        return P if st == 0 else None
 
     def references(self, t: float):
         """(X (N+1, nx), U (N, nu)): what the tracker would get at time t."""

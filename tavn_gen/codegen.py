@@ -242,7 +242,9 @@ def _onboard_context(cfg: Config) -> dict:
             "ob_meas_std": _floats(ob.meas_std), "ob_rate_prior_std": _floats(ob.rate_prior_std),
             "ob_view": _floats(ob.desired_view),
             "ob_thrust_c0": repr(float(ob.thrust_map.coefficients(cfg.model.g)[0])),
-            "ob_thrust_c1": repr(float(ob.thrust_map.coefficients(cfg.model.g)[1]))}
+            "ob_thrust_c1": repr(float(ob.thrust_map.coefficients(cfg.model.g)[1])),
+            "k_roll": repr(float(cfg.model.k_roll)), "k_pitch": repr(float(cfg.model.k_pitch)),
+            "drag_kd": repr(float(cfg.model.drag_kd))}
 
 
 def generate(cfg: Config, out: str | Path) -> BuildResult:

@@ -285,6 +285,10 @@ class OnboardConfig:
                                                   " absent: model.g")
     thrust_map: ThrustMapConfig = field(default_factory=lambda: ThrustMapConfig(
         hover_throttle=0.5))
+    wind_aware_goal: int = _opt(0, lo=0, hi=1,
+                                doc="1: the eq. 3 goal at the equilibrium attitude holding the "
+                                    "observer's f_ext, and the planner given that f_ext; 0: the "
+                                    "paper's level goal, f_ext = 0 in the planner")
 
 
 @dataclass(frozen=True)

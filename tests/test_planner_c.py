@@ -18,15 +18,16 @@ def planner(neo_build):
     return binding.Planner(neo_build)
 
 
-def _check_against_ipopt(cfg, sol, x0, xg, P, t_f):
-    ref = solve_ovs(cfg, x0, xg, P, t_f)
+def _check_against_ipopt(cfg, sol, x0, xg, P, t_f, f_ext=None):
+    fe = np.zeros(3) if f_ext is None else np.asarray(f_ext, float)
+    ref = solve_ovs(cfg, x0, xg, P, t_f, f_ext=fe)
     assert ref.success, ref.status
     assert sol.status == 0, sol.message
     assert abs(sol.objective - ref.objective) <= 1e-3 * abs(ref.objective)
     N = cfg.planner.N
     h = t_f / N
     # dynamics re-simulated with the independent NumPy RK4
-    defects = [np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], np.zeros(3), h,
+    defects = [np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], fe, h,
                                     cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
                for k in range(N)]
     assert max(defects) <= 1e-8
@@ -56,6 +57,35 @@ def test_paper_sim_matches_ipopt(cfg, planner, t_f):
     planner.reset()
     sol = planner.solve(sc.x0, xg, P, t_f)
     _check_against_ipopt(cfg, sol, sc.x0, xg, P, t_f)
+
+
+@pytest.mark.parametrize("f_ext", [(1.2, -0.8, 0.3), (-0.6, 1.5, -0.4)])
+def test_disturbance_matches_ipopt_with_the_same_f_ext(cfg, planner, f_ext):
+    """A steady external force (the observer's estimate at a re-plan) in the C planner's
+    dynamics: the same optimum as IPOPT with the same f_ext, the RK4 defects re-simulated
+    in NumPy with it, and a different plan than at f_ext = 0."""
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    try:
+        planner.reset()
+        planner.set_disturbance(f_ext)
+        sol = planner.solve(sc.x0, xg, P, 6.6)
+        _check_against_ipopt(cfg, sol, sc.x0, xg, P, 6.6, f_ext)
+        planner.set_disturbance(np.zeros(3))
+        planner.reset()
+        calm = planner.solve(sc.x0, xg, P, 6.6)
+    finally:
+        planner.set_disturbance(np.zeros(3))
+    assert calm.status == 0
+    assert np.abs(calm.u - sol.u).max() > 1e-2    # the force changes the plan
+
+
+def test_set_disturbance_checks_its_input(planner):
+    for bad in ([np.nan, 0, 0], [0, np.inf, 0]):
+        with pytest.raises(binding.TrackerError):
+            planner.set_disturbance(bad)
+    with pytest.raises(ValueError):
+        planner.set_disturbance([1.0, 2.0])
 
 
 def test_random_cases_match_ipopt(cfg, planner):

@@ -5,6 +5,7 @@
 #include "tavn_onboard.h"
 #include "tavn_onboard_params.h"
 #include "tavn_observer_params.h"
+#include "tavn_tracker_params.h"   /* TAVN_TRACKER_IMAGE: the perception-aware term */
 #include "tavn_util.h"
 
 #define NX TAVN_NX
@@ -146,10 +147,144 @@ static void body_lever(const double view[3], double c[3])
                + tavn_onboard_R_bc[3 * i + 1] * view[1] + tavn_onboard_R_bc[3 * i + 2] * view[2];
 }
 
-/* the moving goal state at time tq for a target (P, v, facing, rate) valid at t_e */
-static void moving_goal(const double c[3], double t_e, const double P[3], const double v[3],
-                        double facing, double rate, double tq, double x[NX], double u[NU])
+/* R = Rz(yaw) Ry(pitch) Rx(roll) (ZYX, body to world), row-major */
+static void euler_R(double roll, double pitch, double yaw, double R[9])
 {
+    double cr = cos(roll), sr = sin(roll), cp = cos(pitch), sp = sin(pitch);
+    double cy = cos(yaw), sy = sin(yaw);
+    R[0] = cy * cp; R[1] = cy * sp * sr - sy * cr; R[2] = cy * sp * cr + sy * sr;
+    R[3] = sy * cp; R[4] = sy * sp * sr + cy * cr; R[5] = sy * sp * cr - cy * sr;
+    R[6] = -sp;     R[7] = cp * sr;                R[8] = cp * cr;
+}
+
+/* The level hover: the lever c itself, zero roll and pitch, hover thrust. */
+static void hover_level(const double c[3], tavn_onboard_hover *h)
+{
+    int i;
+    copy(h->lever, c, 3);
+    h->roll = h->pitch = 0.0;
+    for (i = 0; i < NU; ++i) h->u[i] = 0.0;
+    h->u[3] = TAVN_ONBOARD_G;
+}
+
+/* (roll, pitch, T) with Rz(yaw) Ry(pitch) Rx(roll) T e3 = a: T = |a|, b = Rz(yaw)' a / T =
+ * (cos(roll) sin(pitch), -sin(roll), cos(roll) cos(pitch)) (goal.py _tilt) */
+static void tilt(const double a[3], double yaw, double z[3])
+{
+    double T = sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+    double cy = cos(yaw), sy = sin(yaw);
+    double b0 = (cy * a[0] + sy * a[1]) / T, b1 = (-sy * a[0] + cy * a[1]) / T, b2 = a[2] / T;
+    z[0] = asin(tavn_clampd(-b1, -1.0, 1.0));
+    z[1] = atan2(b0, b2);
+    z[2] = T;
+}
+
+/* r = R(z0, z1, yaw) z2 (e3 - K R' v) - a, K = diag(kd, kd, 0) (eq. 2 with v' = 0) */
+static void equilibrium_residual(const double z[3], double yaw, const double v[3],
+                                 const double a[3], double r[3])
+{
+    double R[9], w[3];
+    int i;
+    euler_R(z[0], z[1], yaw, R);
+    for (i = 0; i < 3; ++i)
+        w[i] = -TAVN_ONBOARD_DRAG_KD * (R[i] * v[0] + R[3 + i] * v[1] + R[6 + i] * v[2]);
+    w[2] = 1.0;
+    for (i = 0; i < 3; ++i) r[i] = z[2] * (R[3 * i] * w[0] + R[3 * i + 1] * w[1] + R[3 * i + 2] * w[2]) - a[i];
+}
+
+/* x = M^-1 r for a 3x3 M (row-major) by Cramer's rule; 0 when M is singular */
+static int solve3(const double M[9], const double r[3], double x[3])
+{
+    double d = M[0] * (M[4] * M[8] - M[5] * M[7]) - M[1] * (M[3] * M[8] - M[5] * M[6])
+               + M[2] * (M[3] * M[7] - M[4] * M[6]);
+    int i, j;
+    if (!(fabs(d) > 1e-300) || !tavn_finite(d)) return 0;
+    for (j = 0; j < 3; ++j) {
+        double A[9];
+        for (i = 0; i < 9; ++i) A[i] = M[i];
+        for (i = 0; i < 3; ++i) A[3 * i + j] = r[i];
+        x[j] = (A[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (A[3] * A[8] - A[5] * A[6])
+                + A[2] * (A[3] * A[7] - A[4] * A[6])) / d;
+    }
+    return 1;
+}
+
+/* The equilibrium attitude of eq. 2 against f_ext at yaw and velocity v (goal.py
+ * equilibrium_attitude): R(roll, pitch, yaw)(T e3 - T K R' v) = a := -f_ext + (0, 0, g).
+ * At rest (or without drag) closed form, else Newton from the drag-free tilt with the
+ * central-difference Jacobian.  TAVN_ERR_ARGUMENT when a_z <= 1e-6 g (no upward thrust
+ * holds it) or Newton does not converge. */
+static int equilibrium(const double f[3], double yaw, const double v[3], double z[3])
+{
+    double a[3], na, r[3], J[9], dz[3];
+    int it, i, j;
+    a[0] = -f[0];
+    a[1] = -f[1];
+    a[2] = -f[2] + TAVN_ONBOARD_G;
+    if (!(a[2] > 1e-6 * TAVN_ONBOARD_G)) return TAVN_ERR_ARGUMENT;
+    tilt(a, yaw, z);
+    if ((v[0] == 0.0 && v[1] == 0.0 && v[2] == 0.0) || TAVN_ONBOARD_DRAG_KD == 0.0) return TAVN_OK;
+    na = sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+    for (it = 0; it < 30; ++it) {
+        double rmax = 0.0;
+        equilibrium_residual(z, yaw, v, a, r);
+        for (i = 0; i < 3; ++i) rmax = fabs(r[i]) > rmax ? fabs(r[i]) : rmax;
+        if (rmax <= 1e-12 * (na > 1.0 ? na : 1.0)) return TAVN_OK;
+        for (j = 0; j < 3; ++j) {
+            double zp[3], zm[3], rp[3], rm[3];
+            copy(zp, z, 3);
+            copy(zm, z, 3);
+            zp[j] += 1e-7;
+            zm[j] -= 1e-7;
+            equilibrium_residual(zp, yaw, v, a, rp);
+            equilibrium_residual(zm, yaw, v, a, rm);
+            for (i = 0; i < 3; ++i) J[3 * i + j] = (rp[i] - rm[i]) / 2e-7;
+        }
+        if (!solve3(J, r, dz)) return TAVN_ERR_ARGUMENT;
+        for (i = 0; i < 3; ++i) z[i] -= dz[i];
+    }
+    return TAVN_ERR_ARGUMENT;
+}
+
+/* The hover at the equilibrium attitude that holds f_ext at the goal yaw and velocity v:
+ * the lever Ry(pitch) Rx(roll) c in the yaw frame and the command (roll / k_roll,
+ * pitch / k_pitch, 0, T).  TAVN_ERR_ARGUMENT (and h the level hover) when f_ext cannot
+ * be held within the command limits. */
+static int hover_wind(const double c[3], const double f[3], double yaw, const double v[3],
+                      tavn_onboard_hover *h)
+{
+    double z[3], d[3], cr, sr, cp, sp;
+    int i, s;
+    hover_level(c, h);
+    s = equilibrium(f, yaw, v, z);
+    if (s) return s;
+    h->u[0] = z[0] / TAVN_ONBOARD_K_ROLL;
+    h->u[1] = z[1] / TAVN_ONBOARD_K_PITCH;
+    h->u[3] = z[2];
+    for (i = 0; i < NU; ++i)
+        if (!tavn_finite(h->u[i]) || h->u[i] < tavn_onboard_u_min[i] || h->u[i] > tavn_onboard_u_max[i]) {
+            hover_level(c, h);
+            return TAVN_ERR_ARGUMENT;
+        }
+    cr = cos(z[0]), sr = sin(z[0]), cp = cos(z[1]), sp = sin(z[1]);
+    d[0] = c[0];
+    d[1] = cr * c[1] - sr * c[2];
+    d[2] = sr * c[1] + cr * c[2];
+    h->lever[0] = cp * d[0] + sp * d[2];
+    h->lever[1] = d[1];
+    h->lever[2] = -sp * d[0] + cp * d[2];
+    h->roll = z[0];
+    h->pitch = z[1];
+    return TAVN_OK;
+}
+
+/* the moving goal state at time tq for a target (P, v, facing, rate) valid at t_e, at
+ * the hover h (its attitude and its lever in the yaw frame) */
+static void moving_goal(const tavn_onboard_hover *h, double t_e, const double P[3],
+                        const double v[3], double facing, double rate, double tq, double x[NX],
+                        double u[NU])
+{
+    const double *c = h->lever;
     double dt = tq - t_e;
     double yaw = facing + PI + rate * dt;
     double cy = cos(yaw), sy = sin(yaw);
@@ -158,29 +293,32 @@ static void moving_goal(const double c[3], double t_e, const double P[3], const 
     x[0] -= cy * c[0] - sy * c[1];
     x[1] -= sy * c[0] + cy * c[1];
     x[2] -= c[2];
-    x[3] = x[4] = 0.0;
+    x[3] = h->roll;
+    x[4] = h->pitch;
     x[5] = yaw;
     for (i = 0; i < 3; ++i) x[6 + i] = v[i];
     x[6] += rate * (sy * c[0] + cy * c[1]);
     x[7] -= rate * (cy * c[0] - sy * c[1]);
     if (u) {
-        u[0] = u[1] = 0.0;
+        copy(u, h->u, NU);
         u[2] = rate;
-        u[3] = TAVN_ONBOARD_G;
     }
 }
 
-/* the eq. 3 goal: the level pose seeing P at d_T^C, yaw wrapped, moving with the target */
-static void goal_state(const double c[3], const double P[3], const double v[3], double facing,
-                       double rate, double goal[NX])
+/* the eq. 3 goal: the pose at the hover h seeing P at d_T^C, yaw wrapped, moving with the
+ * target (h level: the paper's level goal) */
+static void goal_state(const tavn_onboard_hover *h, const double P[3], const double v[3],
+                       double facing, double rate, double goal[NX])
 {
+    const double *c = h->lever;
     double yaw = tavn_wrap(facing + PI);
     double cy = cos(yaw), sy = sin(yaw), xm[NX];
-    moving_goal(c, 0.0, P, v, facing, rate, 0.0, xm, NULL);
+    moving_goal(h, 0.0, P, v, facing, rate, 0.0, xm, NULL);
     goal[0] = P[0] - (cy * c[0] - sy * c[1]);
     goal[1] = P[1] - (sy * c[0] + cy * c[1]);
     goal[2] = P[2] - c[2];
-    goal[3] = goal[4] = 0.0;
+    goal[3] = h->roll;
+    goal[4] = h->pitch;
     goal[5] = yaw;
     goal[6] = xm[6];
     goal[7] = xm[7];
@@ -191,14 +329,13 @@ static void goal_state(const double c[3], const double P[3], const double v[3], 
 static double node_time(const tavn_onboard_plan *p, int j) { return p->T * ((double)j / NP); }
 
 /* x, u of plan p at flight time tq (the plan, then its hold or moving goal) */
-static void plan_sample(const tavn_onboard_plan *p, const double c[3], double tq, double x[NX],
-                        double u[NU])
+static void plan_sample(const tavn_onboard_plan *p, double tq, double x[NX], double u[NU])
 {
     double s = tq - p->t0;
     int i, j;
     if (p->has_after && tq > p->t0 + p->T) {
-        moving_goal(c, p->after_t, p->after_P, p->after_v, p->after_facing, p->after_rate, tq,
-                    x, u);
+        moving_goal(&p->hover, p->after_t, p->after_P, p->after_v, p->after_facing,
+                    p->after_rate, tq, x, u);
         x[5] += p->after_yaw_shift;
         return;
     }
@@ -210,8 +347,8 @@ static void plan_sample(const tavn_onboard_plan *p, const double c[3], double tq
     }
     if (s >= p->T) {
         copy(x, p->x[NP], NX);
-        u[0] = u[1] = u[2] = 0.0;
-        u[3] = TAVN_ONBOARD_G;
+        copy(u, p->hover.u, NU);   /* the goal's hover (level: 0, 0, 0, g) */
+        u[2] = 0.0;
         return;
     }
     /* the interval j with t_j <= s < t_{j+1} */
@@ -234,8 +371,8 @@ static void plan_sample(const tavn_onboard_plan *p, const double c[3], double tq
     copy(u, p->u[j], NU);
 }
 
-static void plan_set_after(tavn_onboard_plan *p, const double c[3], double t_e, const double P[3],
-                           const double v[3], double facing, double rate)
+static void plan_set_after(tavn_onboard_plan *p, double t_e, const double P[3], const double v[3],
+                           double facing, double rate)
 {
     double xe[NX];
     p->has_after = 1;
@@ -245,7 +382,7 @@ static void plan_set_after(tavn_onboard_plan *p, const double c[3], double t_e, 
     p->after_facing = facing;
     p->after_rate = rate;
     p->after_yaw_shift = 0.0;
-    moving_goal(c, t_e, P, v, facing, rate, p->t0 + p->T, xe, NULL);
+    moving_goal(&p->hover, t_e, P, v, facing, rate, p->t0 + p->T, xe, NULL);
     p->after_yaw_shift = wrap_shift(xe[5], p->x[NP][5]);
 }
 
@@ -269,6 +406,8 @@ static void pbvs_plan(tavn_onboard_plan *p, const double x0[NX], const double xg
         }
     }
     for (i = 0; i < 3; ++i) p->x[NP][i] = xg[i];
+    p->x[NP][3] = xg[3];          /* the goal's hover attitude (0 when level) */
+    p->x[NP][4] = xg[4];
     p->x[NP][5] = yaw_g;
     p->T = T;
     p->method = TAVN_ONBOARD_PBVS;
@@ -482,6 +621,7 @@ int tavn_onboard_plan_begin(tavn_onboard *o, double t, int *due)
     tavn_onboard_plan *p;
     tavn_onboard_plan_info *in;
     double T, Pf[3], vf[3], ff, rf, Pe[3], ve[3], fe, re;
+    tavn_onboard_hover hv;
     if (due) *due = 0;
     if (s) return s;
     if (!due) return TAVN_ERR_NULL;
@@ -519,15 +659,26 @@ int tavn_onboard_plan_begin(tavn_onboard *o, double t, int *due)
     in->first = first;
     copy(in->x0, o->x_est, NX);
     filter_predict(&o->filter, o->t_start + o->t_f, Pf, vf, &ff, &rf);
-    goal_state(o->c, Pf, vf, ff, rf, in->goal);
+    if (kind == TAVN_ONBOARD_PLAN_GOAL) {
+        hv = cur->hover;                 /* the goal refreshed at the plan's hover */
+    } else if (TAVN_ONBOARD_WIND_AWARE_GOAL) {
+        /* the goal at the equilibrium attitude holding the observer's f_ext now (the
+         * level hover when it cannot be held); the planner gets the same f_ext */
+        copy(in->f_ext, o->f_ext, 3);
+        hover_wind(o->c, in->f_ext, tavn_wrap(ff + PI), vf, &hv);
+    } else {
+        hover_level(o->c, &hv);
+    }
+    goal_state(&hv, Pf, vf, ff, rf, in->goal);
     copy(in->target_final, Pf, 3);
     copy(in->target_velocity, vf, 3);
     filter_predict(&o->filter, t + 0.5 * T, in->target_mid, NULL, NULL, NULL);
     filter_predict(&o->filter, t, Pe, ve, &fe, &re);
     if (kind == TAVN_ONBOARD_PLAN_GOAL) {
         *p = *cur;
-        plan_set_after(p, o->c, t, Pe, ve, fe, re);
+        plan_set_after(p, t, Pe, ve, fe, re);
     } else {
+        p->hover = hv;
         p->t0 = t;
         p->T = T;
         p->method = o->method;
@@ -545,9 +696,9 @@ int tavn_onboard_plan_begin(tavn_onboard *o, double t, int *due)
             double sh, xs[NX], us[NU];
             for (j = 0; j <= NP; ++j) {
                 double tn = t + T * j / NP;
-                plan_sample(cur, o->c, tn, p->x[j], us);
+                plan_sample(cur, tn, p->x[j], us);
                 if (j < NP) {
-                    plan_sample(cur, o->c, tn, xs, p->u[j]);
+                    plan_sample(cur, tn, xs, p->u[j]);
                 }
             }
             sh = wrap_shift(p->x[0][5], o->x_est[5]);
@@ -605,6 +756,7 @@ int tavn_onboard_plan_solve(tavn_onboard *o)
             }
             tavn_planner_reset(&o->planner);
         }
+        tavn_planner_set_disturbance(&o->planner, in->f_ext);   /* 0 unless wind-aware */
         s = tavn_planner_solve(&o->planner, in->x0, goal, in->target_mid, p->T);
         in->status = s;
         tavn_planner_stats(&o->planner, &in->iterations, NULL, &in->objective, NULL, NULL);
@@ -658,7 +810,7 @@ int tavn_onboard_plan_end(tavn_onboard *o)
             return s;
         }
         if (!in->first)    /* a re-plan: after its end the goal moves with the target */
-            plan_set_after(p, o->c, p->after_t, p->after_P, p->after_v, p->after_facing,
+            plan_set_after(p, p->after_t, p->after_P, p->after_v, p->after_facing,
                            p->after_rate);
         c->plans_accepted += 1;
     } else {
@@ -693,7 +845,7 @@ int tavn_onboard_references(const tavn_onboard *o, double t, double X[TAVN_TRACK
     p = o->active >= 0 ? &o->plan[o->active] : NULL;
     for (k = 0; k <= NT; ++k) {
         if (p && o->mode != TAVN_ONBOARD_HOLD_START) {
-            plan_sample(p, o->c, t + TAVN_TRACKER_DT * (double)k, X[k], u);
+            plan_sample(p, t + TAVN_TRACKER_DT * (double)k, X[k], u);
         } else {
             copy(X[k], o->hold, NX);
             u[0] = u[1] = u[2] = 0.0;
@@ -777,6 +929,14 @@ int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
     if (tavn_observer_force(&o->observer, o->f_ext) != TAVN_OBSERVER_OK || !finite_in_range(o->f_ext, 3))
         o->f_ext[0] = o->f_ext[1] = o->f_ext[2] = 0.0;
     tavn_tracker_set_disturbance(&o->tracker, o->f_ext);
+#ifdef TAVN_TRACKER_IMAGE
+    /* the perception-aware term: the target predicted by the filter at t (finite only) */
+    if (o->filter.n > 0) {
+        double Pt[3];
+        filter_predict(&o->filter, t, Pt, NULL, NULL, NULL);
+        if (finite_in_range(Pt, 3)) tavn_tracker_set_target(&o->tracker, Pt);
+    }
+#endif
     /* references */
     tavn_onboard_references(o, t, X, U);
     copy(o->x_ref0, X[0], NX);
@@ -876,7 +1036,57 @@ int tavn_onboard_goal(const tavn_onboard *o, const double P[3], const double v[3
     if (tavn_check_input(P, 3) || tavn_check_input(v, 3) || !tavn_finite(facing)
         || !tavn_finite(yaw_rate))
         return TAVN_ERR_NONFINITE_INPUT;
-    goal_state(o->c, P, v, facing, yaw_rate, goal);
+    {
+        tavn_onboard_hover h;
+        hover_level(o->c, &h);
+        goal_state(&h, P, v, facing, yaw_rate, goal);
+    }
+    return TAVN_OK;
+}
+
+int tavn_onboard_equilibrium(const double f_ext[3], double yaw, const double v[3],
+                             double *roll, double *pitch, double *thrust)
+{
+    double z[3];
+    int s;
+    if (!f_ext || !v) return TAVN_ERR_NULL;
+    if (tavn_check_input(f_ext, 3) || tavn_check_input(v, 3) || !tavn_finite(yaw))
+        return TAVN_ERR_NONFINITE_INPUT;
+    s = equilibrium(f_ext, yaw, v, z);
+    if (s) return s;
+    if (roll) *roll = z[0];
+    if (pitch) *pitch = z[1];
+    if (thrust) *thrust = z[2];
+    return TAVN_OK;
+}
+
+int tavn_onboard_goal_wind(const tavn_onboard *o, const double P[3], const double v[3],
+                           double facing, double yaw_rate, const double f_ext[3],
+                           double goal[TAVN_NX], double u_goal[TAVN_NU])
+{
+    int s = valid(o), i;
+    tavn_onboard_hover h;
+    if (s) return s;
+    if (!P || !v || !f_ext || !goal) return TAVN_ERR_NULL;
+    if (tavn_check_input(P, 3) || tavn_check_input(v, 3) || tavn_check_input(f_ext, 3)
+        || !tavn_finite(facing) || !tavn_finite(yaw_rate))
+        return TAVN_ERR_NONFINITE_INPUT;
+    s = hover_wind(o->c, f_ext, tavn_wrap(facing + PI), v, &h);
+    goal_state(&h, P, v, facing, yaw_rate, goal);
+    if (u_goal) {
+        for (i = 0; i < NU; ++i) u_goal[i] = h.u[i];
+        u_goal[2] = yaw_rate;
+    }
+    return s;
+}
+
+int tavn_onboard_image_target(const tavn_onboard *o, double target[3])
+{
+    int s = valid(o);
+    if (s) return s;
+    if (!target) return TAVN_ERR_NULL;
+    if (!o->tracker.has_target) return TAVN_ERR_ARGUMENT;
+    copy(target, o->tracker.target, 3);
     return TAVN_OK;
 }
 

@@ -104,6 +104,16 @@ typedef struct tavn_onboard_filter {
     int n;                    /* detections fused */
 } tavn_onboard_filter;
 
+/* The hover a plan's goal is held at: level (the paper's eq. 3), or with
+ * onboard.wind_aware_goal the equilibrium attitude that holds the observer's f_ext at the
+ * goal yaw (goal.py equilibrium_attitude); lever = Ry(pitch) Rx(roll) (p_CB + R_BC d_T^C),
+ * the camera lever in the yaw frame, so the goal p = P - Rz(yaw) lever. */
+typedef struct tavn_onboard_hover {
+    double lever[3];
+    double roll, pitch;       /* rad (0: level) */
+    double u[TAVN_NU];        /* the command holding it: roll/k_roll, pitch/k_pitch, 0, T */
+} tavn_onboard_hover;
+
 /* A plan in flight time: nodes at t0 + T*j/N, x linear between nodes, u held; after
  * t0 + T either the hold of the last node (u = level hover) or the moving goal. */
 typedef struct tavn_onboard_plan {
@@ -112,6 +122,7 @@ typedef struct tavn_onboard_plan {
     double t0, T;
     double after_t, after_P[3], after_v[3], after_facing, after_rate, after_yaw_shift;
     int has_after;
+    tavn_onboard_hover hover; /* the goal's hover: the end node's hold and the moving goal */
     int method;               /* TAVN_ONBOARD_OVS or _PBVS (what the nodes are) */
     int seq;                  /* 1, 2, ... per published plan */
 } tavn_onboard_plan;
@@ -132,6 +143,7 @@ typedef struct tavn_onboard_plan_info {
     int status;               /* planner status of the last solve (0 = success) */
     int iterations;           /* SQP iterations of the last solve */
     int seq;                  /* the published plan's seq (0: none published) */
+    double f_ext[3];          /* the observer's f_ext the goal and the planner used (0: level) */
 } tavn_onboard_plan_info;
 
 /* Counters (tavn_onboard_stats). */
@@ -222,6 +234,20 @@ int tavn_onboard_target(const tavn_onboard *o, double t, double P[3], double v[3
  * yaw rate: p = P - Rz(psi) c, psi = wrap(facing + pi). */
 int tavn_onboard_goal(const tavn_onboard *o, const double P[3], const double v[3],
                       double facing, double yaw_rate, double goal[TAVN_NX]);
+/* The equilibrium attitude (roll, pitch in rad, thrust T in m/s^2) of eq. 2 that keeps
+ * v' = 0 at velocity v against f_ext (world, m/s^2) at yaw: TAVN_ERR_ARGUMENT when
+ * f_ext_z >= g (no upward thrust holds it); any output pointer may be NULL. */
+int tavn_onboard_equilibrium(const double f_ext[3], double yaw, const double v[3],
+                             double *roll, double *pitch, double *thrust);
+/* The wind-aware eq. 3 goal: as tavn_onboard_goal at the equilibrium attitude holding
+ * f_ext, and the command holding it (u_goal may be NULL); TAVN_ERR_ARGUMENT with the
+ * level goal and hover when f_ext cannot be held within the limits. */
+int tavn_onboard_goal_wind(const tavn_onboard *o, const double P[3], const double v[3],
+                           double facing, double yaw_rate, const double f_ext[3],
+                           double goal[TAVN_NX], double u_goal[TAVN_NU]);
+/* The target the tracker's perception-aware term uses (set at every tick from the
+ * filter's prediction when the tracker has the term): TAVN_ERR_ARGUMENT when none. */
+int tavn_onboard_image_target(const tavn_onboard *o, double target[3]);
 /* The references the tracker gets at time t: X (N+1 rows), U (N rows), from the active
  * plan, yaw shifted next to the estimate's continuous yaw. */
 int tavn_onboard_references(const tavn_onboard *o, double t,

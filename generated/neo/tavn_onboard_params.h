@@ -15,6 +15,12 @@
 #define TAVN_ONBOARD_G 9.81                     /* gravity: hover thrust of the references */
 #define TAVN_ONBOARD_ACCEL_STD 0.05             /* target filter, m/s^2/sqrt(Hz) */
 #define TAVN_ONBOARD_YAW_ACCEL_STD 0.01         /* target filter, rad/s^2/sqrt(Hz) */
+/* the goal at the equilibrium attitude holding the observer's f_ext, and the planner
+ * given that f_ext (onboard.wind_aware_goal; 0: the paper's level goal, f_ext = 0) */
+#define TAVN_ONBOARD_WIND_AWARE_GOAL 0
+#define TAVN_ONBOARD_K_ROLL 1.023                /* model: attitude gains, lumped drag */
+#define TAVN_ONBOARD_K_PITCH 1.024
+#define TAVN_ONBOARD_DRAG_KD 0.02454
 /* the runner's thrust map: throttle (0..1) = C0 + C1 * T, T in m/s^2 (onboard.thrust_map) */
 #define TAVN_ONBOARD_THRUST_C0 0.0
 #define TAVN_ONBOARD_THRUST_C1 0.04097859327217125

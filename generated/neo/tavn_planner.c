@@ -56,6 +56,18 @@ int tavn_planner_reset(tavn_planner *p)
     return TAVN_OK;
 }
 
+/* The external force per unit mass f_ext (world, m/s^2) held over the horizon, as the
+ * tracker's tavn_tracker_set_disturbance; 0 after init. */
+int tavn_planner_set_disturbance(tavn_planner *p, const double *f_ext)
+{
+    int s = valid(p), i;
+    if (s) return s;
+    if (!f_ext) return TAVN_ERR_NULL;
+    if ((s = tavn_check_input(f_ext, 3)) != 0) return s;
+    for (i = 0; i < 3; ++i) p->f_ext[i] = f_ext[i];
+    return TAVN_OK;
+}
+
 int tavn_planner_set_guess(tavn_planner *p, int k, const double *x, const double *u)
 {
     int s = valid(p), i;
@@ -93,7 +105,7 @@ static double depth(const double *x, const double *P)
 }
 
 /* One Gauss-Newton stage: RK4 end xn, A, B and the image residual r with ∂r/∂x. */
-static int eval_gn(const double *x, const double *u, double h, const double *P, double *xn,
+static int eval_gn(const double *x, const double *u, const double *fe, double h, const double *P, double *xn,
                    double *A, double *B, double *r, double *J)
 {
     static const double zero3[3] = {0.0, 0.0, 0.0};
@@ -103,7 +115,7 @@ static int eval_gn(const double *x, const double *u, double h, const double *P, 
     casadi_real w[tavn_planner_gn_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
-    arg[2] = zero3;
+    arg[2] = fe ? fe : zero3;
     arg[3] = &h;
     arg[4] = P;
     arg[5] = tavn_planner_pixel_target;
@@ -115,7 +127,7 @@ static int eval_gn(const double *x, const double *u, double h, const double *P, 
     return tavn_planner_gn(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
 
-static int eval_step(const double *x, const double *u, double h, double *xn)
+static int eval_step(const double *x, const double *u, const double *fe, double h, double *xn)
 {
     static const double zero3[3] = {0.0, 0.0, 0.0};
     const casadi_real *arg[tavn_planner_step_SZ_ARG + 1];
@@ -124,7 +136,7 @@ static int eval_step(const double *x, const double *u, double h, double *xn)
     casadi_real w[tavn_planner_step_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
-    arg[2] = zero3;
+    arg[2] = fe ? fe : zero3;
     arg[3] = &h;
     res[0] = xn;
     return tavn_planner_step(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
@@ -132,7 +144,7 @@ static int eval_step(const double *x, const double *u, double h, double *xn)
 
 /* One Newton stage: RK4 end xn, A, B, the blocks of ∇² of λᵀRK4(x, u) + ½|r(x)|² (its
  * RK4 with newton_hessian_substeps, see tavn_gen.model), and r, ∂r/∂x, in one call. */
-static int eval_newton(const double *x, const double *u, double h, const double *lam,
+static int eval_newton(const double *x, const double *u, const double *fe, double h, const double *lam,
                        const double *P, double *xn, double *A, double *B, double *Hxx,
                        double *Hux, double *Huu, double *r, double *J)
 {
@@ -143,7 +155,7 @@ static int eval_newton(const double *x, const double *u, double h, const double 
     casadi_real w[tavn_planner_newton_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
-    arg[2] = zero3;
+    arg[2] = fe ? fe : zero3;
     arg[3] = &h;
     arg[4] = lam;
     arg[5] = P;
@@ -160,7 +172,7 @@ static int eval_newton(const double *x, const double *u, double h, const double 
 }
 
 /* A stage's share of the KKT residual: RK4 end xn, (A, B)ᵀlam, Jᵀr and r. */
-static int eval_kkt(const double *x, const double *u, double h, const double *lam,
+static int eval_kkt(const double *x, const double *u, const double *fe, double h, const double *lam,
                     const double *P, double *xn, double *gdyn, double *gimg, double *r)
 {
     static const double zero3[3] = {0.0, 0.0, 0.0};
@@ -170,7 +182,7 @@ static int eval_kkt(const double *x, const double *u, double h, const double *la
     casadi_real w[tavn_planner_kkt_SZ_W + 1];
     arg[0] = x;
     arg[1] = u;
-    arg[2] = zero3;
+    arg[2] = fe ? fe : zero3;
     arg[3] = &h;
     arg[4] = lam;
     arg[5] = P;
@@ -348,7 +360,7 @@ static double defects(const tavn_planner *p, double (*X)[NX], double (*U)[NU], d
     double s = 0.0, d;
     *dmax = 0.0;
     for (k = 0; k < N; ++k) {
-        if (eval_step(X[k], U[k], p->h, F[k])) return HUGE_VAL;
+        if (eval_step(X[k], U[k], p->f_ext, p->h, F[k])) return HUGE_VAL;
         for (i = 0; i < NX; ++i) {
             d = fabs(F[k][i] - X[k + 1][i]);
             s += d;
@@ -388,13 +400,13 @@ static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int mode,
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &p->st[k];
         if (mode == EVAL_NEWTON)
-            s = eval_newton(X[k], U[k], p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
+            s = eval_newton(X[k], U[k], p->f_ext, p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
                             p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
         else if (mode == EVAL_KKT)
-            s = eval_kkt(X[k], U[k], p->h, L[k + 1], p->target, p->fx[k], p->gdyn[k],
+            s = eval_kkt(X[k], U[k], p->f_ext, p->h, L[k + 1], p->target, p->fx[k], p->gdyn[k],
                          p->gimg[k], p->res[k]);
         else
-            s = eval_gn(X[k], U[k], p->h, p->target, p->fx[k], c->A, c->B, p->res[k], p->jac[k]);
+            s = eval_gn(X[k], U[k], p->f_ext, p->h, p->target, p->fx[k], c->A, c->B, p->res[k], p->jac[k]);
         if (s) return s;
     }
     return TAVN_OK;

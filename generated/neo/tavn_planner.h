@@ -46,6 +46,7 @@ typedef struct tavn_planner {
     double huu[TAVN_PLANNER_N][TAVN_NU * TAVN_NU];
     double x_goal[TAVN_NX];                  /* goal, yaw unwrapped next to x0's */
     double target[3];
+    double f_ext[3];                         /* disturbance (tavn_planner_set_disturbance) */
     double h;                                /* t_f / N */
     double mu;                               /* l1 merit penalty */
     double reg;                              /* Newton-phase regularisation delta */
@@ -70,6 +71,9 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
 int tavn_planner_get_solution(const tavn_planner *p, int k, double *x, double *u);
 /* Initial guess for the next solve (k = 0..N; u ignored at N). */
 int tavn_planner_set_guess(tavn_planner *p, int k, const double *x, const double *u);
+/* The external force per unit mass f_ext (world, m/s^2; default 0) in the dynamics
+ * x_{k+1} = RK4(x_k, u_k, f_ext, t_f/N) of eq. 2, as the tracker's set_disturbance. */
+int tavn_planner_set_disturbance(tavn_planner *p, const double *f_ext);
 /* Drop the warm start: the next solve starts cold (see tavn_planner_cold_start). */
 int tavn_planner_reset(tavn_planner *p);
 /* Fill the solution with the cold start for x0, x_goal, t_f (the PBVS line flown with
