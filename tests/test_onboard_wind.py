@@ -11,6 +11,7 @@ from tavn_gen.binding import Onboard
 from tavn_gen.camera import Camera
 from tavn_gen.config import ConfigError, default_dict, from_dict
 from tavn_gen.goal import equilibrium_attitude, goal_pose, goal_state, wind_aware_goal
+from tavn_gen.planner import solve_ovs
 from tavn_gen.rotations import wrap_angle
 
 pytestmark = pytest.mark.compiler
@@ -122,7 +123,8 @@ def wind_lib(tmp_path_factory):
 def test_replanned_windy_flight_goal_at_the_observers_equilibrium(wind_lib, cam):
     """A windy flight re-planned at 1 Hz with onboard.wind_aware_goal = 1: every re-plan's
     goal is goal.wind_aware_goal for the f_ext the core recorded (the observer's, nonzero
-    in the wind), the planner got that f_ext, and the flight arrives without failures."""
+    in the wind), the planner solved with that f_ext (IPOPT with it reaches the core's
+    objective), and the flight has no tracker failures."""
     from tavn_gen.flight import fly
     from tavn_gen.scenario import load_scenario
     cfg, L = wind_lib
@@ -149,6 +151,15 @@ def test_replanned_windy_flight_goal_at_the_observers_equilibrium(wind_lib, cam)
         # pose and attitude (the goal's velocity adds the filter's yaw rate, not recorded)
         assert np.abs(np.array(i["goal"])[:6] - x_ref[:6]).max() <= 1e-9
         assert i["goal"][4] > 0.01                # nose down into the headwind
+    # the planner had that f_ext: IPOPT on the same problem with it gives the core's
+    # objective, without it another one
+    for i in [i for i in solved if i["accepted"]][:2]:
+        args = (cfg, np.array(i["x0"]), np.array(i["goal"]), i["target_mid"], i["remaining"])
+        ref = solve_ovs(*args, f_ext=np.array(i["f_ext"]))
+        calm = solve_ovs(*args, f_ext=np.zeros(3))
+        assert ref.success
+        assert abs(i["objective"] - ref.objective) <= 1e-6 * ref.objective
+        assert abs(calm.objective - ref.objective) > 1e-3 * ref.objective
     first = [i for i in infos if i["first"]][0]
     assert np.array_equal(first["f_ext"], np.zeros(3)) or np.linalg.norm(first["f_ext"]) < 1.0
 
