@@ -3,6 +3,8 @@ NumPy oracle of goal.py: the equilibrium attitude that holds f_ext, the wind-awa
 goal by round trip (from the goal, at its attitude, the tag projects to p_i), the switch
 ``onboard.wind_aware_goal`` through a re-planned windy flight (the goal and the planner's
 f_ext are the observer's), and the perception-aware target the core feeds the tracker."""
+import ctypes
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ from tavn_gen.rotations import wrap_angle
 pytestmark = pytest.mark.compiler
 
 VIEW = np.array([0.0, 0.0, 4.0])
+D = ctypes.POINTER(ctypes.c_double)
 
 
 @pytest.fixture
@@ -189,3 +192,25 @@ def test_core_feeds_the_filtered_target_to_the_image_term(cfg, img_lib, neo_buil
     assert plain.image_target() is None
     assert r_img.metrics["tracker_failures"] == 0
     assert abs(r_img.metrics["avg_px"] - r.metrics["avg_px"]) > 0.1
+
+
+def test_new_entry_points_reject_bad_input(onb):
+    """NULL, NaN and an uninitialised struct at equilibrium, goal_wind and image_target."""
+    N = ctypes.cast(None, D)
+    z3, z9, z4 = (np.zeros(n) for n in (3, 9, 4))
+    p = lambda a: a.ctypes.data_as(D)  # noqa: E731
+    assert onb.call_raw("equilibrium", N, 0.0, p(z3), N, N, N) == binding.ERR_NULL
+    assert onb.call_raw("equilibrium", p(z3), float("nan"), p(z3), N, N, N) == \
+        binding.ERR_NONFINITE_INPUT
+    assert onb.call_raw("goal_wind", onb.handle, p(z3), p(z3), 0.0, 0.0, p(z3), N, N) == \
+        binding.ERR_NULL
+    bad = np.array([0.0, np.inf, 0.0])
+    assert onb.call_raw("goal_wind", onb.handle, p(z3), p(z3), 0.0, 0.0, p(bad), p(z9),
+                        p(z4)) == binding.ERR_NONFINITE_INPUT
+    assert onb.call_raw("goal_wind", None, p(z3), p(z3), 0.0, 0.0, p(z3), p(z9), N) == \
+        binding.ERR_NULL
+    raw = (ctypes.c_double * (onb.sizeof // 8 + 1))()
+    assert onb.call_raw("image_target", ctypes.cast(raw, ctypes.c_void_p), p(z3)) == \
+        binding.ERR_NOT_INITIALIZED
+    assert onb.call_raw("image_target", onb.handle, N) == binding.ERR_NULL
+    assert onb.image_target() is None          # the default build has no image term
