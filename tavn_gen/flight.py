@@ -187,7 +187,15 @@ def library_path(cfg: Config, lib=None, build: bool = True) -> Path:
 
 def load_controllers(cfg: Config, lib=None):
     """(Tracker, CObserver) from one loaded library (built if needed, see :func:`library_path`)."""
-    from .binding import Library, Tracker
+    from .binding import Tracker
+    L = checked_library(cfg, lib)
+    return Tracker(L), CObserver(L.lib, observer_params(cfg), prefix=cfg.prefix)
+
+
+def checked_library(cfg: Config, lib=None):
+    """The loaded :class:`~tavn_gen.binding.Library` for ``cfg`` (``lib``: a Library, a
+    folder, or None for :func:`library_path`), refused when another config made it."""
+    from .binding import Library
     L = lib if isinstance(lib, Library) else Library(library_path(cfg, lib))
     if L.prefix != cfg.prefix:
         raise FlightError(f"library {L.path} has prefix {L.prefix!r}, config wants {cfg.prefix!r}")
@@ -195,7 +203,7 @@ def load_controllers(cfg: Config, lib=None):
         raise FlightError(f"library {L.path} was generated from another config "
                           f"(hash {L.manifest.get('config_hash', '?')[:12]}, config "
                           f"{cfg.codegen_hash()[:12]}): rebuild it with `tavn-gen build --build`")
-    return Tracker(L), CObserver(L.lib, observer_params(cfg), prefix=cfg.prefix)
+    return L
 
 
 def _as_log(log):
@@ -207,20 +215,33 @@ def _as_log(log):
 
 
 
+def flight_world(cfg: Config, scenario, seed: int, t_f: float) -> tuple:
+    """The host's side of a flight at t = 0, shared by the in-process and the runner flight:
+    (seed sequence, rng_det, rng_sens, rng_wind, rng_force, camera, x0, true target, true
+    goal, the first detection (target, facing, std), s_nom).  The detection at t = 0 uses
+    the same draws as the paper's detection model (or the rendered camera)."""
+    ss = np.random.SeedSequence([int(seed), 0x7A5])
+    rng_det, rng_sens, rng_wind, rng_force = (np.random.default_rng(s) for s in ss.spawn(4))
+    cam = Camera.from_config(cfg)
+    x0 = scenario.x0
+    x_goal_det, target_true = scenario.goal(cfg, rng_det)
+    x_goal_true, _ = scenario.goal(cfg, None)
+    det0 = (detected_target(cfg, x_goal_det, scenario.desired_view),
+            float(x_goal_det[5] - math.pi), detection_std(cfg, scenario))
+    if scenario.detector == "camera":
+        det0 = camera_detect(cfg, scenario, 0.0, x0, x0, rng_det)
+        if det0 is None:
+            raise FlightError("the camera does not detect the tag from the start state")
+    s_nom = scenario.nominal_speed(x_goal_true, t_f)
+    return (ss, rng_det, rng_sens, rng_wind, rng_force, cam, x0, target_true, x_goal_true,
+            det0, s_nom)
+
+
 def onboard_for(cfg: Config, lib=None, tracker=None):
     """The :class:`~tavn_gen.binding.Onboard` core of the flight's library (one per loaded
     library, reused by every flight of a process; re-initialised by :func:`fly`)."""
-    from .binding import Library, Onboard
-    if tracker is not None:
-        L = tracker.L
-    else:
-        L = lib if isinstance(lib, Library) else Library(library_path(cfg, lib))
-    if L.prefix != cfg.prefix:
-        raise FlightError(f"library {L.path} has prefix {L.prefix!r}, config wants {cfg.prefix!r}")
-    if L.manifest.get("config_hash") != cfg.codegen_hash():
-        raise FlightError(f"library {L.path} was generated from another config "
-                          f"(hash {L.manifest.get('config_hash', '?')[:12]}, config "
-                          f"{cfg.codegen_hash()[:12]}): rebuild it with `tavn-gen build --build`")
+    from .binding import Onboard
+    L = checked_library(cfg, tracker.L if tracker is not None else lib)
     onb = getattr(L, "_onboard", None)
     if onb is None:
         try:
@@ -277,21 +298,8 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                           " of the config)")
     from .plant import Plant, Sensors
     wall0 = time.perf_counter()
-    ss = np.random.SeedSequence([int(seed), 0x7A5])
-    rng_det, rng_sens, rng_wind, rng_force = (np.random.default_rng(s) for s in ss.spawn(4))
-    cam = Camera.from_config(cfg)
-
-    x0 = scenario.x0
-    # the host's detection at t = 0 (the same draws as the paper's detection model)
-    x_goal_det, target_true = scenario.goal(cfg, rng_det)
-    x_goal_true, _ = scenario.goal(cfg, None)
-    det0 = (detected_target(cfg, x_goal_det, scenario.desired_view),
-            float(x_goal_det[5] - math.pi), detection_std(cfg, scenario))
-    if scenario.detector == "camera":
-        det0 = camera_detect(cfg, scenario, 0.0, x0, x0, rng_det)
-        if det0 is None:
-            raise FlightError("the camera does not detect the tag from the start state")
-    s_nom = scenario.nominal_speed(x_goal_true, t_f)
+    (ss, rng_det, rng_sens, rng_wind, rng_force, cam, x0, target_true, x_goal_true, det0,
+     s_nom) = flight_world(cfg, scenario, seed, t_f)
     onb = onboard if onboard is not None else onboard_for(cfg, lib, tracker)
     onb.init()                                   # a fresh core for every flight
     for name, st in (("set_view", onb.set_view(scenario.desired_view)),

@@ -417,10 +417,9 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     ``lockstep=False`` flies in real time (the runner on its own clock).  ``prefix``: a
     command the runner is started under (an emulator for a cross-built runner);
     ``runner_args``: more tavn_runner options (e.g. ``["--rt"]``)."""
-    from .camera import Camera
-    from .detection import camera_detect, camera_frame_detection, detect, detected_target
-    from .detection import detection_std
-    from .flight import FlightError, FlightResult, GaussMarkov, METHODS, check_replan_hz
+    from .detection import camera_detect, camera_frame_detection, detect, detection_std
+    from .flight import (FlightError, FlightResult, GaussMarkov, METHODS, check_replan_hz,
+                         flight_world)
     from .goal import goal_pose, goal_state
     from .metrics import compute_metrics, target_pixels
     from .plant import Plant, Sensors
@@ -434,19 +433,8 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     plan_ticks = plan_ticks_for(plan_latency, dt)
     exe = Path(exe) if exe is not None else runner_for(cfg)
     wall0 = time.perf_counter()
-    ss = np.random.SeedSequence([int(seed), 0x7A5])
-    rng_det, rng_sens, rng_wind, rng_force = (np.random.default_rng(s) for s in ss.spawn(4))
-    cam = Camera.from_config(cfg)
-    x0 = scenario.x0
-    x_goal_det, target_true = scenario.goal(cfg, rng_det)
-    x_goal_true, _ = scenario.goal(cfg, None)
-    det0 = (detected_target(cfg, x_goal_det, scenario.desired_view),
-            float(x_goal_det[5] - math.pi), detection_std(cfg, scenario))
-    if scenario.detector == "camera":
-        det0 = camera_detect(cfg, scenario, 0.0, x0, x0, rng_det)
-        if det0 is None:
-            raise FlightError("the camera does not detect the tag from the start state")
-    s_nom = scenario.nominal_speed(x_goal_true, t_f)
+    (ss, rng_det, rng_sens, rng_wind, rng_force, cam, x0, target_true, x_goal_true, det0,
+     s_nom) = flight_world(cfg, scenario, seed, t_f)
     rng_replan = np.random.default_rng(ss.spawn(1)[0]) if replan_hz > 0 else None
     next_det, n_det = (1.0 / replan_hz, 1) if replan_hz > 0 else (math.inf, 0)
     n_ticks = int(round((t_f + scenario.extra_time) / dt)) + 1
