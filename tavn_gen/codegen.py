@@ -8,6 +8,7 @@ sorted JSON keys, files only rewritten when their content changes).
 """
 from __future__ import annotations
 
+import functools
 import json
 import re
 import subprocess
@@ -144,6 +145,26 @@ def onboard_source(name: str) -> str:
     return resources.files("tavn_gen.firmware_host").joinpath(name).read_text()
 
 
+@functools.lru_cache(maxsize=1)
+def generator_hash() -> str:
+    """SHA-256 of what shapes the generated code besides the config: the templates, the
+    plain C sources, the onboard core and the model/codegen modules.  A folder or cache
+    built by another tavn-gen (another hash) is rebuilt, not reused."""
+    import hashlib
+    h = hashlib.sha256()
+    parts = []
+    for pkg, ends in (("tavn_gen.templates", (".j2",)), ("tavn_gen.templates.c", (".c", ".h"))):
+        root = resources.files(pkg)
+        parts += [(f"{pkg}/{f.name}", f.read_bytes()) for f in root.iterdir()
+                  if f.name.endswith(ends)]
+    parts += [(f"onboard/{n}", onboard_source(n).encode()) for n in ONBOARD_SOURCES]
+    parts += [(f"py/{mod.__name__}", Path(mod.__file__).read_bytes())
+              for mod in (model, __import__("tavn_gen.codegen", fromlist=["x"]))]
+    for name, data in sorted(parts):
+        h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+    return h.hexdigest()
+
+
 def _floats(v) -> str:
     return ", ".join(repr(float(x)) for x in v)
 
@@ -156,6 +177,7 @@ def manifest(cfg: Config, files: list) -> dict:
         "generator_version": __version__,
         "casadi_version": ca.__version__,
         "config_hash": cfg.codegen_hash(),
+        "generator_hash": generator_hash(),
         "nx": NX,
         "nu": NU,
         "state_order": list(STATE_ORDER),

@@ -153,16 +153,23 @@ class GaussMarkov:
 
 
 def _built_for(out: Path, cfg: Config) -> bool:
+    """``out`` holds code generated from this config by this very generator."""
     import json
+    from .codegen import generator_hash
     man = out / f"{cfg.prefix}_manifest.json"
-    return man.is_file() and json.loads(man.read_text()).get("config_hash") == cfg.codegen_hash()
+    if not man.is_file():
+        return False
+    m = json.loads(man.read_text())
+    return m.get("config_hash") == cfg.codegen_hash() and m.get("generator_hash") == generator_hash()
 
 
 def cache_dir(cfg: Config) -> Path:
-    """Where a config that ``generated/<name>/`` was not built from is generated."""
+    """Where a config that ``generated/<name>/`` was not built from is generated (one folder
+    per config and generator: an upgraded tavn-gen never reuses an older build)."""
     import os
+    from .codegen import generator_hash
     root = os.environ.get("TAVN_GEN_CACHE") or Path.home() / ".cache" / "tavn-gen"
-    return Path(root) / f"{cfg.name}-{cfg.codegen_hash()[:12]}"
+    return Path(root) / f"{cfg.name}-{cfg.codegen_hash()[:12]}-{generator_hash()[:8]}"
 
 
 def library_path(cfg: Config, lib=None, build: bool = True) -> Path:

@@ -268,3 +268,20 @@ def test_build_without_plant_is_byte_identical(tmp_path, cfg):
     codegen.generate(from_dict(d), tmp_path / "mass")
     codegen.generate(cfg, tmp_path / "neo")
     assert _files(tmp_path / "noplant") == _files(tmp_path / "neo") == _files(tmp_path / "mass")
+
+
+def test_a_build_of_another_generator_is_not_reused(neo_build, tmp_path, cfg):
+    """A folder whose manifest has this config's hash but another generator's (an older
+    tavn-gen, other templates) is not taken as built for the config: it is regenerated."""
+    import json
+    from tavn_gen.codegen import generator_hash
+    from tavn_gen.flight import _built_for, cache_dir
+    man = json.loads((neo_build / "tavn_manifest.json").read_text())
+    assert man["generator_hash"] == generator_hash()
+    assert _built_for(neo_build, cfg)
+    old = tmp_path / "old"
+    old.mkdir()
+    man["generator_hash"] = "0" * 64
+    (old / "tavn_manifest.json").write_text(json.dumps(man))
+    assert not _built_for(old, cfg)
+    assert generator_hash()[:8] in cache_dir(cfg).name
