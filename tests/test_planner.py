@@ -173,16 +173,22 @@ def test_bad_inputs(cfg, problem, kw, words):
         assert w in str(ei.value), (w, str(ei.value))
 
 
+@pytest.mark.compiler
+@pytest.mark.slow
 def test_failed_ovs_flies_the_pbvs_fallback_and_says_so(cfg):
-    """Above the shortest feasible time (2.84 s here) but too short for the OVS NLP, the
-    flight's plan is the PBVS interpolation, marked as such, instead of an error."""
+    """Above the shortest feasible time (2.84 s here) but too short for the OVS NLP (IPOPT
+    fails on it too), the flight's plan is the onboard core's PBVS interpolation, marked
+    as such, instead of an error."""
     from tavn_gen.feasibility import min_tf
-    from tavn_gen.flight import make_plan
+    from tavn_gen.flight import fly
     from tavn_gen.pbvs import interpolate
     sc = load_scenario("paper-sim")
     xg, P = sc.goal(cfg, None)
     assert min_tf(cfg, sc.x0, xg) < 3.2
-    traj, info = make_plan(cfg, "ovs", sc.x0, xg, P, 3.2)
-    assert info["fallback_used"] and not info["success"] and "PBVS fallback" in info["note"]
-    ref = interpolate(sc.x0, xg, 3.2, cfg.planner.N, g=cfg.model.g)
-    assert np.allclose(traj.x[:, :3], ref.x[:, :3]) and np.allclose(traj.u, ref.u)
+    assert not solve_ovs(cfg, sc.x0, xg, P, 3.2).success
+    r = fly(cfg, sc, "ovs", 3.2, seed=0)
+    assert r.plan_info["solver"] == "pbvs fallback" and not r.plan_info["success"]
+    assert r.plan_info["fallback_from"].startswith("C planner")
+    ref = interpolate(r.plan.x[0], r.plan.x[-1], 3.2, cfg.planner.N, g=cfg.model.g)
+    assert np.allclose(r.plan.x[:, :3], ref.x[:, :3]) and np.allclose(r.plan.u, ref.u)
+    assert r.metrics["final_pos_err"] < 0.1        # and it flies to the goal

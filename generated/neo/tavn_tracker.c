@@ -175,7 +175,9 @@ static int eval_stage(const double *x, const double *u, const double *f, double 
  * q_k += weight Jᵀr, with r = H^½(π(x_k, target) − p_i) and J = ∂r/∂x from the planner's
  * image residual.  No term at a stage whose target is nearer than min_depth (or behind
  * the camera), or before a target is set. */
-static int image_term(const tavn_tracker *t, int k, tavn_qp_stage *c, const double *w)
+/* The image term of stage k into its Gauss-Newton Q and q, its cost into *f (the merit's
+ * objective, in the units of the state term: sum of w e^2). */
+static int image_term(const tavn_tracker *t, int k, tavn_qp_stage *c, const double *w, double *f)
 {
     const casadi_real *arg[tavn_tracker_image_SZ_ARG + 1];
     casadi_real *res[tavn_tracker_image_SZ_RES + 1];
@@ -201,6 +203,7 @@ static int image_term(const tavn_tracker *t, int k, tavn_qp_stage *c, const doub
             c->Q[i + NX * j] += a * (J[2 * i] * J[2 * j] + J[2 * i + 1] * J[2 * j + 1]);
         c->q[j] += a * (J[2 * j] * r[0] + J[2 * j + 1] * r[1]);
     }
+    *f += a * (r[0] * r[0] + r[1] * r[1]);
     return TAVN_OK;
 }
 #endif
@@ -221,7 +224,7 @@ int tavn_tracker_preparation(tavn_tracker *t)
             f += c->q[i] * e;
         }
 #ifdef TAVN_TRACKER_IMAGE
-        if ((s = image_term(t, k, c, w)) != 0) return s;
+        if ((s = image_term(t, k, c, w, &f)) != 0) return s;
 #endif
         if (k == N) break;
         if ((s = eval_stage(t->x[k], t->u[k], t->f_ext, xn, c->A, c->B)) != 0) return s;
