@@ -38,8 +38,10 @@ TEMPLATES = (
 from .config import PLANNER_TF_MAX, PLANNER_TF_MIN  # noqa: E402  (s: the t_f range)
 TRACKER_IMAGE_MIN_DEPTH = 0.5   # m: tracker stages with the target nearer (or behind) skip the image term
 
-_PRAGMA = ("/* tavn-gen: CasADi leaves some parameters unused. */\n"
-           "#if defined(__GNUC__)\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n#endif\n")
+_PRAGMA = ("/* tavn-gen: CasADi leaves some parameters unused, and its if_else tests a double\n"
+           " * (well-defined C that clang's -Wconversion reports). */\n"
+           "#if defined(__GNUC__)\n#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n#endif\n"
+           "#if defined(__clang__)\n#pragma clang diagnostic ignored \"-Wfloat-conversion\"\n#endif\n")
 
 
 @dataclass(frozen=True)
