@@ -253,8 +253,24 @@ def qp_structs(nx: int, nu: int):
                     ("nu", d * nx), ("M", d * (nx * nx)), ("piv", ctypes.c_int * nx),
                     ("hist", ctypes.c_ulonglong * 16), ("nhist", ctypes.c_int),
                     ("a_nz", ctypes.c_ubyte * nx), ("b_nz", ctypes.c_ubyte * nu),
-                    ("a_row", ctypes.c_ubyte * (nx * nx)), ("b_row", ctypes.c_ubyte * (nx * nu))]
+                    ("a_row", ctypes.c_ubyte * (nx * nx)), ("b_row", ctypes.c_ubyte * (nx * nu)),
+                    ("nsc", ctypes.c_int), ("sc", ctypes.c_void_p)]
     return Stage, Header
+
+
+QP_NSC_MAX = 8   # TAVN_QP_NSC_MAX
+
+
+def qp_sc_struct(nx: int):
+    """ctypes mirror of tavn_qp_sc (soft state-constraint rows of one stage)."""
+    d, m = ctypes.c_double, QP_NSC_MAX
+
+    class StateRows(ctypes.Structure):
+        _fields_ = [("C", d * (m * nx)), ("lo", d * m), ("hi", d * m), ("rho", d * m),
+                    ("sl", d * m), ("su", d * m), ("yl", d * m), ("yu", d * m),
+                    ("tl", d * m), ("tu", d * m), ("wl", d * m), ("wu", d * m),
+                    ("Qs", d * (nx * nx)), ("qs", d * nx), ("x", d * nx)]
+    return StateRows
 
 
 class QP:
@@ -302,6 +318,46 @@ class QP:
             arr = _vec(c, self.nx, "c")
             s = self.L.fn("qp_set_terminal")(ctypes.byref(self.h), _ptr(arr))
         self.L.check("qp_set_terminal", s)
+
+    def set_state_constraints(self, C=None, lo=None, hi=None, rho=None):
+        """Soft state rows lo - sl <= C dx_k <= hi + su at stages 1..N, cost rho (sl + su).
+
+        C (nsc, nx) or per stage (N+1, nsc, nx); lo, hi, rho (nsc,) or (N+1, nsc); None
+        removes them.  |bound| >= 1e10 (or inf) drops that side."""
+        if C is None:
+            self._sc = None
+            self.L.check("qp_set_state_constraints",
+                         self.L.fn("qp_set_state_constraints")(ctypes.byref(self.h), None, 0))
+            return
+        N = self.N
+        C = np.broadcast_to(np.asarray(C, float), (N + 1,) + np.shape(C)[-2:])
+        nsc = C.shape[1]
+        if nsc > QP_NSC_MAX:
+            raise ValueError(f"state constraints: {nsc} rows, at most {QP_NSC_MAX}")
+        def per_stage(v):
+            return np.clip(np.broadcast_to(np.asarray(v, float), (N + 1, nsc)), -1e20, 1e20)
+        lo, hi, rho = per_stage(lo), per_stage(hi), per_stage(rho)
+        self._sc = (qp_sc_struct(self.nx) * (N + 1))()
+        for k in range(N + 1):
+            rows = self._sc[k]
+            for j in range(nsc):
+                for i in range(self.nx):
+                    rows.C[self.nx * j + i] = float(C[k, j, i])
+                rows.lo[j], rows.hi[j], rows.rho[j] = float(lo[k, j]), float(hi[k, j]), float(rho[k, j])
+        self._nsc = nsc
+        self.L.check("qp_set_state_constraints", self.L.fn("qp_set_state_constraints")(
+            ctypes.byref(self.h), self._sc, nsc))
+
+    def state_solution(self):
+        """(sl, su, yl, yu), each (N+1, nsc): violations and multipliers of the rows."""
+        n = self._nsc
+        return tuple(np.array([list(getattr(self._sc[k], f))[:n] for k in range(self.N + 1)])
+                     for f in ("sl", "su", "yl", "yu"))
+
+    def sc_penalty(self) -> float:
+        f = self.L.fn("qp_sc_penalty")
+        f.restype = ctypes.c_double
+        return float(f(ctypes.byref(self.h)))
 
     def solve(self, dx0) -> int:
         """Returns the status (0 or a solve outcome); API errors raise."""

@@ -197,6 +197,7 @@ def manifest(cfg: Config, files: list) -> dict:
         "library": {"static": f"lib{cfg.prefix}.a", "shared": f"lib{cfg.prefix}.so",
                     "header": f"{cfg.prefix}_tracker.h"},
         "files": sorted(files),
+        **_constraints_manifest(cfg),
     }
 
 
@@ -235,6 +236,7 @@ def render(cfg: Config) -> dict:
         "headers": sorted(n for n in names if n.endswith(".h")),
         "state_order": STATE_ORDER, "control_order": CONTROL_ORDER,
         **_onboard_context(cfg),
+        **_constraints_context(cfg),
     }
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(resources.files("tavn_gen.templates"))),
                              undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
@@ -244,6 +246,35 @@ def render(cfg: Config) -> dict:
     files[".gitignore"] = "*.o\n*.a\n*.so\n"
     files[f"{p}_manifest.json"] = json.dumps(manifest(cfg, names), indent=2, sort_keys=True) + "\n"
     return files
+
+
+QP_INF = 1e10   # TAVN_QP_INF: a bound this large is no bound
+
+
+def _constraints_context(cfg: Config) -> dict:
+    """The soft state-constraint rows of the config (none: empty, the header unchanged)."""
+    c = cfg.constraints
+    rows = [] if c is None else c.rows()
+    side = lambda v, inf: repr(float(inf if v is None else v))
+    return {"sc_rows": rows,
+            "sc_kind": ", ".join("1" if n == "speed" else "0" for n, *_ in rows),
+            "sc_index": ", ".join(str(idx[0]) for _, idx, _, _ in rows),
+            "sc_lo": ", ".join(side(lo, -QP_INF) for _, _, lo, _ in rows),
+            "sc_hi": ", ".join(side(hi, QP_INF) for _, _, _, hi in rows),
+            "sc_weight": repr(float(c.weight)) if c else "0.0",
+            "sc_tol": repr(float(c.tolerance)) if c else "0.0"}
+
+
+def _constraints_manifest(cfg: Config) -> dict:
+    c = cfg.constraints
+    if c is None:
+        return {}
+    return {"constraints": {
+        "rows": [{"name": n, "state_index": list(idx), "lo": lo, "hi": hi}
+                 for n, idx, lo, hi in c.rows()],
+        "weight": c.weight, "tolerance": c.tolerance,
+        "method": "soft, exact l1 penalty weight*(s_lo + s_hi), slacks s >= 0, at nodes 1..N; "
+                  "speed linearised at the iterate; QP: Riccati primal-dual interior point"}}
 
 
 def _onboard_context(cfg: Config) -> dict:

@@ -295,6 +295,44 @@ class OnboardConfig:
 
 
 @dataclass(frozen=True)
+class ConstraintsConfig:
+    """Soft state constraints of the planner (and, later, the tracker): an exact l1
+    penalty ``weight`` per unit of violation at every node, so the problem stays feasible;
+    a solution violating them by more than ``tolerance`` is reported.  Absent keys: no
+    bound on that side.  Generated into ``<prefix>_planner_params.h``."""
+    z_min: typing.Optional[float] = _opt(None, lo=-1e4, hi=1e4, doc="altitude floor (m, world z up)")
+    z_max: typing.Optional[float] = _opt(None, lo=-1e4, hi=1e4, doc="altitude ceiling (m)")
+    x_min: typing.Optional[float] = _opt(None, lo=-1e5, hi=1e5, doc="geofence: least x (m)")
+    x_max: typing.Optional[float] = _opt(None, lo=-1e5, hi=1e5, doc="geofence: largest x (m)")
+    y_min: typing.Optional[float] = _opt(None, lo=-1e5, hi=1e5, doc="geofence: least y (m)")
+    y_max: typing.Optional[float] = _opt(None, lo=-1e5, hi=1e5, doc="geofence: largest y (m)")
+    v_max: typing.Optional[float] = _opt(None, lo=0.0, hi=1e3, lo_open=True,
+                                         doc="speed limit |v| (m/s)")
+    tilt_max: typing.Optional[float] = _opt(None, lo=0.0, hi=1.5, lo_open=True,
+                                            doc="state tilt limit |roll|, |pitch| (rad)")
+    weight: float = _opt(1e3, lo=0.0, hi=1e8, lo_open=True,
+                         doc="l1 penalty per unit of violation (exact above the multipliers)")
+    tolerance: float = _opt(0.01, lo=0.0, hi=10.0,
+                            doc="violation (m, m/s, rad) above which a solution is reported")
+
+    def rows(self) -> list:
+        """The constraint rows as (name, state indices, lo, hi); lo/hi None = no side.
+        The speed row is one (linearised) row on (vx, vy, vz)."""
+        out = []
+        for name, idx, lo, hi in (("x", (0,), self.x_min, self.x_max),
+                                  ("y", (1,), self.y_min, self.y_max),
+                                  ("z", (2,), self.z_min, self.z_max),
+                                  ("roll", (3,), None if self.tilt_max is None else -self.tilt_max,
+                                   self.tilt_max),
+                                  ("pitch", (4,), None if self.tilt_max is None else -self.tilt_max,
+                                   self.tilt_max),
+                                  ("speed", (6, 7, 8), None, self.v_max)):
+            if lo is not None or hi is not None:
+                out.append((name, idx, lo, hi))
+        return out
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole vehicle description; see ``tavn_gen/configs/neo.yaml``."""
     name: str
@@ -309,6 +347,7 @@ class Config:
     # Host simulation only (optional; generated code does not depend on them):
     plant: typing.Optional[PlantConfig] = None
     sensors: typing.Optional[SensorConfig] = None
+    constraints: typing.Optional[ConstraintsConfig] = None
     source: str = field(default="<dict>", compare=False)
 
     @property
@@ -331,7 +370,7 @@ class Config:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
-        for k in HOST_ONLY:           # absent optional blocks are left out, not null
+        for k in HOST_ONLY + ("constraints",):   # absent optional blocks are left out
             if d.get(k) is None:
                 d.pop(k, None)
         if d["tracker"]["image_weight"] == 0.0:   # the default: the dict (and hash) of before
@@ -367,6 +406,7 @@ HOST_ONLY = ("plant", "sensors")
 _NESTED = {"attitude": AttitudeGains}
 _NESTED_ONBOARD = {"thrust_map": ThrustMapConfig}
 _TOP = {"model": ModelConfig, "limits": LimitsConfig, "camera": CameraConfig,
+        "constraints": ConstraintsConfig,
         "tracker": TrackerConfig, "planner": PlannerConfig, "plant": PlantConfig,
         "sensors": SensorConfig, "observer": ObserverConfig, "onboard": OnboardConfig}
 
@@ -482,6 +522,8 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(f"camera.R_bc = {R.tolist()}: must be a rotation matrix "
                           f"(orthonormal, det +1 within 1e-6; |RᵀR - I| = {err:.2e})")
     _validate_onboard(cfg)
+    if cfg.constraints is not None:
+        _validate_constraints(cfg.constraints)
     if cfg.plant is not None:
         _validate_plant(cfg)
 
@@ -521,6 +563,17 @@ def _validate_plant(cfg: Config) -> None:
     if hover_max <= cfg.model.g:
         raise ConfigError(f"plant: max thrust {hover_max:.2f} m/s² cannot hover at g = {cfg.model.g}"
                           " (raise plant.k_f or plant.omega_max, or lower plant.mass)")
+
+
+def _validate_constraints(c: ConstraintsConfig) -> None:
+    for lo_name, hi_name in (("x_min", "x_max"), ("y_min", "y_max"), ("z_min", "z_max")):
+        lo, hi = getattr(c, lo_name), getattr(c, hi_name)
+        if lo is not None and hi is not None and not lo < hi:
+            raise ConfigError(f"constraints.{lo_name} = {lo!r} must be < constraints.{hi_name} "
+                              f"= {hi!r}")
+    if not c.rows():
+        raise ConfigError("constraints: no bound given (allowed keys: x_min, x_max, y_min, "
+                          "y_max, z_min, z_max, v_max, tilt_max; leave the block out for none)")
 
 
 def _validate_onboard(cfg: Config) -> None:

@@ -1,4 +1,5 @@
 import copy
+import json
 import subprocess
 import sys
 
@@ -161,3 +162,41 @@ def test_cli_config_show_without_plant(tmp_path):
     d = yaml.safe_load(r.stdout)
     d.pop("derived")
     assert "plant" not in d and from_dict(d).codegen_hash() == from_dict(_without("plant", "sensors")).codegen_hash()
+
+
+def test_constraints_block_is_optional_and_validated(cfg):
+    from tavn_gen import config as C
+    assert cfg.constraints is None and "constraints" not in cfg.to_dict()
+    d = C.default_dict()
+    d["constraints"] = {"z_min": 0.5, "z_max": 9.0, "x_min": -5.0, "v_max": 3.0,
+                        "tilt_max": 0.5, "weight": 200.0}
+    c = C.from_dict(d)
+    assert [r[0] for r in c.constraints.rows()] == ["x", "z", "roll", "pitch", "speed"]
+    assert c.constraints.rows()[0] == ("x", (0,), -5.0, None)
+    assert c.constraints.rows()[-1] == ("speed", (6, 7, 8), None, 3.0)
+    assert c.constraints.tolerance == 0.01
+    assert c.codegen_hash() != cfg.codegen_hash()
+    for bad, words in (({"z_min": 3.0, "z_max": 1.0}, "constraints.z_min"),
+                       ({}, "no bound given"),
+                       ({"v_max": 0.0}, "constraints.v_max"),
+                       ({"z_min": 1.0, "weight": 0.0}, "constraints.weight"),
+                       ({"tilt_max": 2.0}, "constraints.tilt_max"),
+                       ({"z_floor": 1.0}, "constraints.z_floor: unknown key")):
+        d["constraints"] = bad
+        with pytest.raises(C.ConfigError, match=words.replace(".", r"\.")):
+            C.from_dict(d)
+
+
+def test_constraints_in_manifest_and_planner_params():
+    from tavn_gen import codegen, config as C
+    d = C.default_dict()
+    d["constraints"] = {"z_min": 0.5, "z_max": 9.0, "v_max": 3.0}
+    files = codegen.render(C.from_dict(d))
+    p = C.from_dict(d).prefix
+    m = json.loads(files[f"{p}_manifest.json"])["constraints"]
+    assert [r["name"] for r in m["rows"]] == ["z", "speed"]
+    assert m["rows"][0] == {"name": "z", "state_index": [2], "lo": 0.5, "hi": 9.0}
+    h = files[f"{p}_planner_params.h"]
+    assert f"#define {p.upper()}_PLANNER_NSC 2" in h
+    assert "_PLANNER_SC_HI { 9.0, 3.0 }" in h
+    assert "_PLANNER_SC_LO { 0.5, -10000000000.0 }" in h

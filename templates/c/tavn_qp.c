@@ -33,7 +33,30 @@ int tavn_qp_setup(tavn_qp *qp, int N, int max_iter)
     for (i = 0; i < NX; ++i) { qp->c[i] = 0.0; qp->nu[i] = 0.0; qp->piv[i] = i; }
     for (i = 0; i < NX * NX; ++i) qp->M[i] = 0.0;
     for (i = 0; i < TAVN_QP_HIST; ++i) qp->hist[i] = 0;
+    qp->nsc = 0;
+    qp->sc = 0;
     return tavn_qp_set_structure(qp, 0, 0);
+}
+
+int tavn_qp_set_state_constraints(tavn_qp *qp, tavn_qp_sc *sc, int nsc)
+{
+    if (!qp) return TAVN_ERR_NULL;
+    if (nsc < 0 || nsc > TAVN_QP_NSC_MAX) return TAVN_ERR_ARGUMENT;
+    qp->nsc = sc ? nsc : 0;
+    qp->sc = sc;
+    qp->factored = 0;
+    return TAVN_OK;
+}
+
+double tavn_qp_sc_penalty(const tavn_qp *qp)
+{
+    int k, j;
+    double v = 0.0;
+    if (!qp || !qp->sc) return 0.0;
+    for (k = 1; k <= qp->N; ++k)
+        for (j = 0; j < qp->nsc; ++j)
+            v += qp->sc[k].rho[j] * (qp->sc[k].sl[j] + qp->sc[k].su[j]);
+    return v;
 }
 
 int tavn_qp_set_structure(tavn_qp *qp, const unsigned char *A_nz, const unsigned char *B_nz)
@@ -907,6 +930,10 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 #define IPM_MAX_ITER 60
 #define IPM_SIGMA 0.1
 #define IPM_TAU 0.995
+/* With state rows the interior solution is the answer (no exact active-set finish):
+ * converged further, so that a weakly active row (multiplier 1e-3) is within ~1e-8 */
+#define IPM_SC_MU 1e-11
+#define IPM_SC_RES 1e-9
 
 /* The slack and multiplier steps of input a of stage c for the step dd of du from the
  * iterate du = c->d[a] (the linearised s z = σμ and the bound residuals). */
@@ -929,10 +956,50 @@ static void ipm_restore(tavn_qp *qp, tavn_qp_stage *st)
     }
 }
 
+/* Soft state rows in the interior point.  Side e of row j at stage k (e = +1: upper,
+ * y = C_j dx <= hi + s; e = -1: lower, y = -C_j dx <= -lo + s) has the soft slack s >= 0
+ * (multiplier w), the constraint slack t = h + s - y >= 0 (multiplier z) and
+ * rho - z - w = 0.  Eliminating Δs, Δt, Δz, Δw from the linearised system leaves, for
+ * y, the convex term ½H y² + (g0 - H y_cur) y with H = D_t D_s / (D_t + D_s),
+ * D_t = z/t, D_s = w/s: Q += H CᵀC, q += e (g0 - H y_cur) Cᵀ (the README derives it). */
+static int sc_side(const tavn_qp_sc *c, int j, int e, double *h)
+{
+    double b = e > 0 ? c->hi[j] : -c->lo[j];
+    *h = b;
+    return b < TAVN_QP_INF;
+}
+
+static double sc_row(const tavn_qp_sc *c, int j, const double *dx)
+{
+    int i;
+    double v = 0.0;
+    for (i = 0; i < NX; ++i) v += c->C[NX * j + i] * dx[i];
+    return v;
+}
+
+/* The Newton steps (Δs, Δt, Δz, Δw) of one side for the step dy of its y. */
+static void sc_direction(double y, double h, double rho, double s, double t, double z,
+                         double w, double dy, double sigma_mu,
+                         double *ds, double *dt, double *dz, double *dw)
+{
+    double rp = y - s + t - h, rs = rho - z - w;
+    double ct = sigma_mu - t * z, cs = sigma_mu - s * w;
+    double Dt = z / t, Ds = w / s, E = ct / t + cs / s - rs;
+    *ds = (Dt * (rp + dy) + E) / (Dt + Ds);
+    *dt = -rp - dy + *ds;
+    *dz = (ct - z * *dt) / t;
+    *dw = (cs - w * *ds) / s;
+}
+
+static void sc_ratio(double v, double dv, double *alpha)
+{
+    if (dv < 0.0 && -IPM_TAU * v / dv < *alpha) *alpha = -IPM_TAU * v / dv;
+}
+
 static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
-    int N = qp->N, k, a, it, s = TAVN_OK;
-    double mu = 0.0, scale = 1.0;
+    int N = qp->N, k, a, it, s = TAVN_OK, j, e, m = 2 * N * NU;
+    double mu = 0.0, scale = 1.0, h;
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &st[k];
         for (a = 0; a < NU * NU; ++a) c->Rs[a] = c->R[a];
@@ -946,12 +1013,38 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             if (fabs(c->Rs[a + NU * a]) > scale) scale = fabs(c->Rs[a + NU * a]);
         }
     }
+    if (qp->nsc > 0) {
+        simulate(qp, st, dx0);
+        for (k = 1; k <= N; ++k) {
+            tavn_qp_sc *c = &qp->sc[k];
+            for (a = 0; a < NX * NX; ++a) c->Qs[a] = st[k].Q[a];
+            for (a = 0; a < NX; ++a) c->qs[a] = st[k].q[a];
+            for (j = 0; j < qp->nsc; ++j) {
+                if (c->rho[j] > scale) scale = c->rho[j];
+                /* a start on y - s + t = h (the rows' primal residual stays 0) */
+                double y = sc_row(c, j, st[k].dx);
+                double gu = c->hi[j] - y, gl = y - c->lo[j];
+                c->su[j] = 1.0 + (gu < 0.0 ? -gu : 0.0);
+                c->tu[j] = 1.0 + (gu > 0.0 ? gu : 0.0);
+                c->sl[j] = 1.0 + (gl < 0.0 ? -gl : 0.0);
+                c->tl[j] = 1.0 + (gl > 0.0 ? gl : 0.0);
+                c->yl[j] = c->yu[j] = c->wl[j] = c->wu[j] = 0.5 * c->rho[j];
+                m += 2 * (sc_side(c, j, 1, &h) + sc_side(c, j, -1, &h));
+            }
+        }
+    }
     for (it = 0; it < IPM_MAX_ITER; ++it) {
         double alpha = 1.0, gap = 0.0, res = 0.0;
         for (k = 0; k < N; ++k)
             for (a = 0; a < NU; ++a)
                 gap += st[k].sl[a] * st[k].zl[a] + st[k].su[a] * st[k].zu[a];
-        mu = gap / (2.0 * N * NU);
+        for (k = 1; k <= N && qp->nsc > 0; ++k)
+            for (j = 0; j < qp->nsc; ++j) {
+                const tavn_qp_sc *c = &qp->sc[k];
+                if (sc_side(c, j, 1, &h)) gap += c->su[j] * c->wu[j] + c->tu[j] * c->yu[j];
+                if (sc_side(c, j, -1, &h)) gap += c->sl[j] * c->wl[j] + c->tl[j] * c->yl[j];
+            }
+        mu = gap / (double)m;
         /* the barrier-modified QP: R + D, r~ (see the derivation in the README) */
         for (k = 0; k < N; ++k) {
             tavn_qp_stage *c = &st[k];
@@ -967,8 +1060,58 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
                 c->d[a] = c->du[a];   /* the current du */
             }
         }
+        for (k = 1; k <= N && qp->nsc > 0; ++k) {
+            tavn_qp_sc *c = &qp->sc[k];
+            double *Q = st[k].Q, *q = st[k].q;
+            for (a = 0; a < NX * NX; ++a) Q[a] = c->Qs[a];
+            for (a = 0; a < NX; ++a) { q[a] = c->qs[a]; c->x[a] = st[k].dx[a]; }
+            for (j = 0; j < qp->nsc; ++j)
+                for (e = -1; e <= 1; e += 2) {
+                    double sv, tv, zv, wv, y, rp, rs, ct, cs, Dt, Ds, H, g0, *row = &c->C[NX * j];
+                    int i, l;
+                    if (!sc_side(c, j, e, &h)) continue;
+                    sv = e > 0 ? c->su[j] : c->sl[j];
+                    tv = e > 0 ? c->tu[j] : c->tl[j];
+                    zv = e > 0 ? c->yu[j] : c->yl[j];
+                    wv = e > 0 ? c->wu[j] : c->wl[j];
+                    y = e * sc_row(c, j, c->x);
+                    rp = y - sv + tv - h;
+                    rs = c->rho[j] - zv - wv;
+                    ct = IPM_SIGMA * mu - tv * zv;
+                    cs = IPM_SIGMA * mu - sv * wv;
+                    Dt = zv / tv;
+                    Ds = wv / sv;
+                    H = Dt * Ds / (Dt + Ds);
+                    g0 = zv + ct / tv + H * rp - Dt * (ct / tv + cs / sv - rs) / (Dt + Ds);
+                    for (l = 0; l < NX; ++l) {
+                        if (row[l] == 0.0) continue;
+                        q[l] += e * (g0 - H * y) * row[l];
+                        for (i = 0; i < NX; ++i) Q[i + NX * l] += H * row[i] * row[l];
+                    }
+                }
+        }
         if ((s = factor(qp, st)) != 0) break;
         solve_fixed(qp, st, dx0);
+        for (k = 1; k <= N && qp->nsc > 0; ++k) {
+            tavn_qp_sc *c = &qp->sc[k];
+            for (j = 0; j < qp->nsc; ++j)
+                for (e = -1; e <= 1; e += 2) {
+                    double y, dy, ds, dt, dz, dw, sv, tv, zv, wv;
+                    if (!sc_side(c, j, e, &h)) continue;
+                    sv = e > 0 ? c->su[j] : c->sl[j];
+                    tv = e > 0 ? c->tu[j] : c->tl[j];
+                    zv = e > 0 ? c->yu[j] : c->yl[j];
+                    wv = e > 0 ? c->wu[j] : c->wl[j];
+                    y = e * sc_row(c, j, c->x);
+                    dy = e * sc_row(c, j, st[k].dx) - y;
+                    sc_direction(y, h, c->rho[j], sv, tv, zv, wv, dy, IPM_SIGMA * mu,
+                                 &ds, &dt, &dz, &dw);
+                    sc_ratio(sv, ds, &alpha);
+                    sc_ratio(tv, dt, &alpha);
+                    sc_ratio(zv, dz, &alpha);
+                    sc_ratio(wv, dw, &alpha);
+                }
+        }
         /* Δdu = du_new - du; Δs, Δz; the step to the boundary */
         for (k = 0; k < N; ++k) {
             tavn_qp_stage *c = &st[k];
@@ -998,11 +1141,41 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
                 if (fabs(ph) > res) res = fabs(ph);
             }
         }
+        for (k = 1; k <= N && qp->nsc > 0; ++k) {
+            tavn_qp_sc *c = &qp->sc[k];
+            for (j = 0; j < qp->nsc; ++j)
+                for (e = -1; e <= 1; e += 2) {
+                    double y, dy, ds, dt, dz, dw, *sv, *tv, *zv, *wv;
+                    if (!sc_side(c, j, e, &h)) continue;
+                    sv = e > 0 ? &c->su[j] : &c->sl[j];
+                    tv = e > 0 ? &c->tu[j] : &c->tl[j];
+                    zv = e > 0 ? &c->yu[j] : &c->yl[j];
+                    wv = e > 0 ? &c->wu[j] : &c->wl[j];
+                    y = e * sc_row(c, j, c->x);
+                    dy = e * sc_row(c, j, st[k].dx) - y;
+                    sc_direction(y, h, c->rho[j], *sv, *tv, *zv, *wv, dy, IPM_SIGMA * mu,
+                                 &ds, &dt, &dz, &dw);
+                    *sv += alpha * ds;
+                    *tv += alpha * dt;
+                    *zv += alpha * dz;
+                    *wv += alpha * dw;
+                    y += alpha * dy;
+                    if (fabs(y - *sv + *tv - h) > res) res = fabs(y - *sv + *tv - h);
+                    if (fabs(c->rho[j] - *zv - *wv) > res) res = fabs(c->rho[j] - *zv - *wv);
+                }
+        }
+        if (qp->nsc > 0) simulate(qp, st, dx0);   /* dx of the damped du */
         qp->iter++;
         if (!(mu - mu == 0.0)) { s = TAVN_NONFINITE_RESULT; break; }
-        if (mu <= 1e-9 * scale && res <= 1e-9) break;
+        if (qp->nsc == 0 ? mu <= 1e-9 * scale && res <= 1e-9
+                         : mu <= IPM_SC_MU * scale && res <= IPM_SC_RES) break;
     }
     ipm_restore(qp, st);
+    for (k = 1; k <= N && qp->nsc > 0; ++k) {
+        tavn_qp_sc *c = &qp->sc[k];
+        for (a = 0; a < NX * NX; ++a) st[k].Q[a] = c->Qs[a];
+        for (a = 0; a < NX; ++a) st[k].q[a] = c->qs[a];
+    }
     qp->factored = 0;
     if (s) return s;
     if (it == IPM_MAX_ITER) return TAVN_QP_MAX_ITER;
@@ -1016,6 +1189,28 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     return TAVN_OK;
 }
 
+/* With soft state rows: the interior point alone (its solution is the answer; the
+ * exact active set knows no state rows), then the exact violations and the input-bound
+ * multipliers g of the final iterate. */
+static int state_constrained(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int k, j, s;
+    qp->fallback = 4;
+    s = interior_point(qp, st, dx0);
+    if (s) return s;
+    simulate(qp, st, dx0);
+    for (k = 1; k <= qp->N; ++k) {
+        tavn_qp_sc *c = &qp->sc[k];
+        for (j = 0; j < qp->nsc; ++j) {
+            double y = sc_row(c, j, st[k].dx);
+            c->su[j] = c->hi[j] < TAVN_QP_INF && y > c->hi[j] ? y - c->hi[j] : 0.0;
+            c->sl[j] = c->lo[j] > -TAVN_QP_INF && y < c->lo[j] ? c->lo[j] - y : 0.0;
+        }
+    }
+    duals(qp, st);   /* costates of the converged barrier problem, g with the true R, r */
+    return TAVN_OK;
+}
+
 int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
     int s;
@@ -1023,6 +1218,7 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     if (!finite_vec(dx0, NX)) return TAVN_ERR_NONFINITE_INPUT;
     qp->iter = 0;
     qp->fallback = 0;
+    if (qp->nsc > 0) return state_constrained(qp, st, dx0);
     s = active_set(qp, st, dx0);
     if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
         int iter = qp->iter;
@@ -1055,6 +1251,7 @@ int tavn_qp_solve(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
     int s;
     if (!qp || !st) return TAVN_ERR_NULL;
+    if (qp->nsc > 0) return tavn_qp_solve_factored(qp, st, dx0);
     s = tavn_qp_factor(qp, st);
     if (s) return s;
     return tavn_qp_solve_factored(qp, st, dx0);
@@ -1065,7 +1262,8 @@ int tavn_qp_check_state(const tavn_qp *qp, const tavn_qp_stage *st, int N, int m
     int i, j, k;
     if (!qp || !st) return TAVN_ERR_NULL;
     if (qp->N != N || qp->max_iter != max_iter || (qp->terminal & ~1) || (qp->factored & ~1)
-        || qp->nhist < 0 || qp->nhist > TAVN_QP_HIST * (max_iter + 2))
+        || qp->nhist < 0 || qp->nhist > TAVN_QP_HIST * (max_iter + 2)
+        || qp->nsc < 0 || qp->nsc > TAVN_QP_NSC_MAX || (qp->nsc > 0 && !qp->sc))
         return TAVN_ERR_CORRUPT;
     for (i = 0; i < NX; ++i)
         if (qp->piv[i] < 0 || qp->piv[i] >= NX) return TAVN_ERR_CORRUPT;

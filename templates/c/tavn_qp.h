@@ -30,6 +30,24 @@
 #include "tavn_status.h"
 
 #define TAVN_QP_HIST 16
+#define TAVN_QP_NSC_MAX 8      /* soft state-constraint rows per stage */
+#define TAVN_QP_INF 1e10       /* |lo| or |hi| >= this: that side of the row is absent */
+
+/* Soft (exact l1) stage inequalities on the state, one per stage 0..N (stage 0 is fixed
+ * by dx0 and ignored):  lo_j - sl_j <= C_j dx_k <= hi_j + su_j,  sl, su >= 0, the
+ * objective gaining rho_j (sl_j + su_j).  The problem stays feasible whatever the
+ * bounds.  Solved by a primal-dual interior point whose every iteration is one Riccati
+ * solve (the rows condense into Q_k, q_k: see tavn_qp_set_state_constraints). */
+typedef struct tavn_qp_sc {
+    double C[TAVN_QP_NSC_MAX * TAVN_NX];   /* row j: C[TAVN_NX*j + i] */
+    double lo[TAVN_QP_NSC_MAX], hi[TAVN_QP_NSC_MAX], rho[TAVN_QP_NSC_MAX];
+    /* solution: violations (soft slacks) and multipliers (in [0, rho]) of each side */
+    double sl[TAVN_QP_NSC_MAX], su[TAVN_QP_NSC_MAX];
+    double yl[TAVN_QP_NSC_MAX], yu[TAVN_QP_NSC_MAX];
+    /* interior-point scratch: constraint slacks t, soft-slack multipliers w; Q, q kept */
+    double tl[TAVN_QP_NSC_MAX], tu[TAVN_QP_NSC_MAX], wl[TAVN_QP_NSC_MAX], wu[TAVN_QP_NSC_MAX];
+    double Qs[TAVN_NX * TAVN_NX], qs[TAVN_NX], x[TAVN_NX];
+} tavn_qp_sc;
 
 typedef struct tavn_qp_stage {
     /* problem data (A, B, b, R, r, lb, ub unused at stage N) */
@@ -92,6 +110,10 @@ typedef struct tavn_qp {
     unsigned char b_nz[TAVN_NU];
     unsigned char a_row[TAVN_NX * TAVN_NX];
     unsigned char b_row[TAVN_NX * TAVN_NU];
+    /* soft state constraints (tavn_qp_set_state_constraints; 0 rows: the exact active-set
+     * path above, untouched) */
+    int nsc;
+    tavn_qp_sc *sc;
 } tavn_qp;
 
 /* N >= 1 stages (arrays of N+1), max_iter >= 1.  Clears the terminal constraint. */
@@ -102,6 +124,14 @@ int tavn_qp_set_terminal(tavn_qp *qp, const double *c);
  * NX*NX and NX*NU entries; NULL = dense).  Entries outside them must be zero in every
  * stage: the products skip them.  tavn_qp_setup resets both to dense. */
 int tavn_qp_set_structure(tavn_qp *qp, const unsigned char *A_nz, const unsigned char *B_nz);
+/* Soft state constraints: sc is the caller's array of N+1 stages (C, lo, hi, rho of
+ * rows 0..nsc-1 filled in; rho > 0), nsc in 0..TAVN_QP_NSC_MAX (0 or sc NULL: none).
+ * With rows the solve is the interior point (fallback 4), converged to 1e-9; the
+ * violations and multipliers are returned in sc[k].sl/su/yl/yu. */
+int tavn_qp_set_state_constraints(tavn_qp *qp, tavn_qp_sc *sc, int nsc);
+/* Sum over k >= 1 of rho_j (sl_j + su_j) of the current solution (0 without rows). */
+double tavn_qp_sc_penalty(const tavn_qp *qp);
+
 /* Backward recursion for the stages' current act[] (independent of dx_0). */
 int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st);
 /* Forward pass from dx0 and active-set iterations (refactoring when it changes). */
