@@ -31,6 +31,7 @@ PLANNER_TARGET_LOST = 6
 PLANNER_LINESEARCH = 7
 PLANNER_MAX_ITER = 8
 PLANNER_CUT_SHORT = 9
+PLANNER_STATE_VIOLATION = 11   # converged, a soft state constraint violated beyond its tolerance
 PLANNER_CUT_SHORT_FALLBACK = 10
 
 _D = ctypes.POINTER(ctypes.c_double)
@@ -515,6 +516,12 @@ class Planner:
         """The external force per unit mass (world, m/s²) in the planner's dynamics."""
         f = _vec(f_ext, 3, "f_ext")
         self.L.check("planner_set_disturbance", self._f["set_disturbance"](self._p, _ptr(f)))
+
+    def state_violation(self) -> float:
+        """Max soft state-constraint violation of the stored solution (0: none)."""
+        f = self.L.fn("planner_state_violation")
+        f.argtypes, f.restype = [ctypes.c_void_p], ctypes.c_double
+        return float(f(self._p))
 
     def solve(self, x0, x_goal, target_w, t_f: float) -> PlannerSolution:
         """Solve eq. 4; solve outcomes come back in ``status``, API errors raise."""

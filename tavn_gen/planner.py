@@ -122,6 +122,10 @@ class PlannerNLP:
         J_ctrl = 0.5 * ca.sum2(ca.sum1(ca.repmat(r, 1, N) * dU ** 2))
         J_img = 0.5 * ca.sum2(ca.sum1(ca.repmat(hw, 1, N) * E ** 2))
         w = ca.vertcat(ca.vec(X), ca.vec(U))
+        g_sc, self.lbg_sc, self.ubg_sc, S, J_sc = self._state_constraints(cfg, X, N)
+        if S is not None:   # soft state constraints: explicit slacks after (X, U)
+            w = ca.vertcat(w, ca.vec(S))
+        self.ns = 0 if S is None else S.numel()
         self.nw = w.numel()
         self.terms = ca.Function("terms", [w, params], [J_state, J_ctrl, J_img, g, E])
         opts = dict(_DEFAULT_IPOPT)
@@ -130,19 +134,47 @@ class PlannerNLP:
             opts.update(ipopt_options)
         self.ipopt_options = dict(opts)
         self.solver = ca.nlpsol("ovs_planner", "ipopt",
-                                {"x": w, "p": params, "f": J_state + J_ctrl + J_img, "g": g},
+                                {"x": w, "p": params, "f": J_state + J_ctrl + J_img + J_sc,
+                                 "g": ca.vertcat(g, g_sc)},
                                 {"ipopt": opts, "print_time": False, "verbose": False})
-        self.lbg = np.zeros(g.numel())
-        self.ubg = np.zeros(g.numel())
+        self.lbg = np.concatenate([np.zeros(g.numel()), self.lbg_sc])
+        self.ubg = np.concatenate([np.zeros(g.numel()), self.ubg_sc])
+
+    @staticmethod
+    def _state_constraints(cfg, X, N):
+        """The config's soft state constraints with explicit slacks s >= 0 at nodes 1..N:
+        lo <= y + s_lo, y - s_hi <= hi, objective + weight * sum(s) (the exact l1 penalty
+        of the C planner).  The speed is sqrt(|v|^2 + 1e-12) (smooth at rest)."""
+        c = cfg.constraints
+        if c is None:
+            return ca.SX(0, 1), np.zeros(0), np.zeros(0), None, 0.0
+        rows = c.rows()
+        S = ca.SX.sym("S", 2 * len(rows), N)
+        gs, lo_g, hi_g = [], [], []
+        for j, (name, idx, lo, hi) in enumerate(rows):
+            for k in range(1, N + 1):
+                y = (ca.sqrt(ca.sumsqr(X[6:9, k]) + 1e-12) if name == "speed"
+                     else X[idx[0], k])
+                if lo is not None:
+                    gs.append(y + S[2 * j, k - 1])
+                    lo_g.append(lo)
+                    hi_g.append(np.inf)
+                if hi is not None:
+                    gs.append(y - S[2 * j + 1, k - 1])
+                    lo_g.append(-np.inf)
+                    hi_g.append(hi)
+        return (ca.vertcat(*gs), np.array(lo_g), np.array(hi_g), S,
+                float(c.weight) * ca.sum1(ca.sum2(S)))
 
     # -- packing -------------------------------------------------------------------------
     def pack_w(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return np.concatenate([np.asarray(x, float).reshape(-1), np.asarray(u, float).reshape(-1)])
+        return np.concatenate([np.asarray(x, float).reshape(-1), np.asarray(u, float).reshape(-1),
+                               np.zeros(self.ns)])
 
     def unpack_w(self, w) -> tuple[np.ndarray, np.ndarray]:
         w = np.asarray(w, float).reshape(-1)
         n = NX * (self.N + 1)
-        return w[:n].reshape(self.N + 1, NX), w[n:].reshape(self.N, NU)
+        return w[:n].reshape(self.N + 1, NX), w[n:n + NU * self.N].reshape(self.N, NU)
 
     def params(self, refs, target_world, h, f_ext=None, Q=None, R=None, H=None,
                u_ref=None, pixel_target=None) -> np.ndarray:
@@ -174,7 +206,9 @@ class PlannerNLP:
         lx[N] = ux[N] = x_goal
         lu = np.tile(self.cfg.u_min, (N, 1))
         uu = np.tile(self.cfg.u_max, (N, 1))
-        return self.pack_w(lx, lu), self.pack_w(ux, uu)
+        lo, hi = self.pack_w(lx, lu), self.pack_w(ux, uu)
+        hi[self.nw - self.ns:] = np.inf   # slacks >= 0
+        return lo, hi
 
     # -- solving -------------------------------------------------------------------------
     def solve(self, w0, p, lbx, ubx) -> tuple[np.ndarray, float, dict, float]:

@@ -26,6 +26,72 @@
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
 
+#ifdef TAVN_PLANNER_NSC
+/* Soft state constraints (config constraints:): row j is state component sc_index[j]
+ * (kind 0) or the speed |(vx, vy, vz)| (kind 1) in [sc_lo, sc_hi] at nodes 1..N, with
+ * the exact l1 penalty TAVN_PLANNER_SC_WEIGHT in the objective. */
+#define NSC TAVN_PLANNER_NSC
+static const int sc_kind[NSC] = TAVN_PLANNER_SC_KIND;
+static const int sc_index[NSC] = TAVN_PLANNER_SC_INDEX;
+static const double sc_lo[NSC] = TAVN_PLANNER_SC_LO;
+static const double sc_hi[NSC] = TAVN_PLANNER_SC_HI;
+
+static double sc_value(int j, const double *x)
+{
+    return sc_kind[j] ? sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8]) : x[sc_index[j]];
+}
+
+/* Sum (l1) and max of the rows' violations over nodes 1..N of X. */
+static double sc_violation(double (*X)[NX], double *vmax)
+{
+    int k, j;
+    double s = 0.0, v;
+    *vmax = 0.0;
+    for (k = 1; k <= N; ++k)
+        for (j = 0; j < NSC; ++j) {
+            double y = sc_value(j, X[k]);
+            v = sc_lo[j] > -TAVN_QP_INF && y < sc_lo[j] ? sc_lo[j] - y
+                : (sc_hi[j] < TAVN_QP_INF && y > sc_hi[j] ? y - sc_hi[j] : 0.0);
+            s += v;
+            if (v > *vmax) *vmax = v;
+        }
+    return s;
+}
+
+/* The QP's rows linearised at the iterate: a box row bounds dx_i; the speed row is
+ * v̄ᵀdv/|v̄| <= v_max - |v̄| (none while |v̄| ~ 0, where the bound cannot be active). */
+static void sc_rows(tavn_planner *p)
+{
+    int k, j, i;
+    for (k = 1; k <= N; ++k) {
+        tavn_qp_sc *c = &p->sc[k];
+        for (j = 0; j < NSC; ++j) {
+            double *row = &c->C[NX * j], y = sc_value(j, p->x[k]);
+            for (i = 0; i < NX; ++i) row[i] = 0.0;
+            c->rho[j] = TAVN_PLANNER_SC_WEIGHT;
+            c->lo[j] = sc_lo[j] > -TAVN_QP_INF ? sc_lo[j] - y : -TAVN_QP_INF;
+            c->hi[j] = sc_hi[j] < TAVN_QP_INF ? sc_hi[j] - y : TAVN_QP_INF;
+            if (sc_kind[j] == 0) {
+                row[sc_index[j]] = 1.0;
+            } else if (y > 1e-9) {
+                for (i = 6; i < 9; ++i) row[i] = p->x[k][i] / y;
+            } else {
+                c->lo[j] = -TAVN_QP_INF;
+                c->hi[j] = TAVN_QP_INF;
+            }
+        }
+    }
+}
+
+static double sc_penalty(double (*X)[NX])
+{
+    double vmax;
+    return TAVN_PLANNER_SC_WEIGHT * sc_violation(X, &vmax);
+}
+#else
+#define NSC 0
+#endif
+
 static int valid(const tavn_planner *p)
 {
     if (!p) return TAVN_ERR_NULL;
@@ -40,6 +106,9 @@ int tavn_planner_init(tavn_planner *p)
     memset(p, 0, sizeof *p);
     tavn_qp_setup(&p->qp, N, TAVN_PLANNER_QP_MAX_ITER);
     tavn_qp_set_structure(&p->qp, tavn_planner_A_nz, tavn_planner_B_nz);
+#ifdef TAVN_PLANNER_NSC
+    tavn_qp_set_state_constraints(&p->qp, p->sc, NSC);
+#endif
     p->fb = HUGE_VAL;
     p->start = -1;
     for (k = 0; k < N; ++k)
@@ -351,6 +420,9 @@ static double objective(const tavn_planner *p, double (*X)[NX], double (*U)[NU])
         if (eval_residual(X[k], p->target, r, 0)) return HUGE_VAL;
         f += 0.5 * (r[0] * r[0] + r[1] * r[1]);
     }
+#ifdef TAVN_PLANNER_NSC
+    f += sc_penalty(X);
+#endif
     return tavn_finite(f) ? f : HUGE_VAL;
 }
 
@@ -370,6 +442,9 @@ static double objective_evaluated(const tavn_planner *p, double (*X)[NX], double
         }
         f += 0.5 * (p->res[k][0] * p->res[k][0] + p->res[k][1] * p->res[k][1]);
     }
+#ifdef TAVN_PLANNER_NSC
+    f += sc_penalty(X);
+#endif
     return tavn_finite(f) ? f : HUGE_VAL;
 }
 
@@ -493,6 +568,9 @@ static int linearize(tavn_planner *p, int newton, int have)
             || !tavn_finite_vec(c->Q, NX * NX) || !tavn_finite_vec(c->q, NX))
             return TAVN_NONFINITE_RESULT;
     }
+#ifdef TAVN_PLANNER_NSC
+    sc_rows(p);
+#endif
     return TAVN_OK;
 }
 
@@ -664,6 +742,11 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             }
             for (i = 0; i < NU; ++i) D += p->st[k].r[i] * p->st[k].du[i];
         }
+#ifdef TAVN_PLANNER_NSC
+        /* the l1 penalty's directional derivative: linearised violation (the QP's
+         * slacks) minus the current one */
+        D += tavn_qp_sc_penalty(&p->qp) - sc_penalty(p->x);
+#endif
         tl1 = terminal_gap(p, p->x[N], &tmax);
         dl1 += tl1;
         if (tmax > dmax) dmax = tmax;
@@ -684,7 +767,9 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
          * ends, residuals, reverse-mode gradients: EVAL_KKT) and, when the merit accepts
          * it, tested there: a converged point then needs no Hessian, no Jacobians
          * and no further QP (see the acceptance below) */
-        precheck = (newton || polish) && stat * stat <= PRECHECK * TAVN_PLANNER_TOL * (1.0 + gmax);
+        /* (the NLP KKT test kkt_at knows no state-constraint multipliers: not with rows) */
+        precheck = NSC == 0 && (newton || polish)
+                   && stat * stat <= PRECHECK * TAVN_PLANNER_TOL * (1.0 + gmax);
         if (p->mu < 1.1 * lam) p->mu = 2.0 * lam;
         D -= p->mu * dl1;
         phi0 = f + p->mu * dl1;
@@ -848,6 +933,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     if (s) return s;
     p->iter = p->qp_iter = 0;
     p->start = -1;
+    p->violation = 0.0;
     if (!x0 || !x_goal || (s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX))) {
         p->warm = p->lam_warm = 0;   /* no fallback can be stored: at least drop the warm start */
         return (p->status = x0 && x_goal ? s : TAVN_ERR_NULL);
@@ -887,6 +973,11 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             p->start = st;
             p->warm = 1;
             p->lam_warm = 1;
+#ifdef TAVN_PLANNER_NSC
+            sc_violation(p->x, &p->violation);
+            if (p->violation > TAVN_PLANNER_SC_TOL)
+                return (p->status = TAVN_PLANNER_STATE_VIOLATION);
+#endif
             return (p->status = TAVN_OK);
         }
         last = s == TAVN_OK ? TAVN_PLANNER_TARGET_LOST : s;
@@ -897,6 +988,9 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         memcpy(p->x, p->xb, sizeof p->x);
         memcpy(p->u, p->ub, sizeof p->u);
         p->objective = p->fb;
+#ifdef TAVN_PLANNER_NSC
+        sc_violation(p->x, &p->violation);
+#endif
         p->warm = 1;   /* the next solve continues from it */
         p->lam_warm = 0;
         return (p->status = TAVN_PLANNER_CUT_SHORT);
@@ -915,6 +1009,11 @@ int tavn_planner_set_budget(tavn_planner *p, int max_iterations, double deadline
     p->clock = clock;
     p->clock_ctx = clock_ctx;
     return TAVN_OK;
+}
+
+double tavn_planner_state_violation(const tavn_planner *p)
+{
+    return valid(p) ? -1.0 : p->violation;
 }
 
 int tavn_planner_start_used(const tavn_planner *p)

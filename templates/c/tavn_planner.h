@@ -92,6 +92,10 @@ typedef struct tavn_planner {
     int budget_iter;                         /* SQP iterations per solve, all starts */
     int iter0;                               /* iterations of the earlier starts */
     int start;                               /* the start that converged (0 warm, 1 cold, ...) */
+#ifdef TAVN_PLANNER_NSC
+    tavn_qp_sc sc[TAVN_PLANNER_N + 1];       /* soft state-constraint rows of the QP */
+#endif
+    double violation;                        /* max state-constraint violation of the solution */
 } tavn_planner;
 
 int tavn_planner_init(tavn_planner *p);
@@ -125,6 +129,10 @@ int tavn_planner_set_budget(tavn_planner *p, int max_iterations, double deadline
 /* The start (0 warm, 1 cold, 2 yaw towards the target, 3 PBVS poses, 4 time-scaled last
  * solution) that produced the last solution, -1 for none. */
 int tavn_planner_start_used(const tavn_planner *p);
+/* Max violation of the config's soft state constraints (m, m/s, rad) by the stored
+ * solution (0 without constraints; -1 for an invalid planner).  Above the config's
+ * tolerance the solve returned TAVN_PLANNER_STATE_VIOLATION. */
+double tavn_planner_state_violation(const tavn_planner *p);
 /* The shortest t_f worth trying for the move x0 -> x_goal (s, > 0): rest-to-rest minimum
  * time of a point mass under the thrust and tilt limits (horizontal, climb, descent,
  * each from x0's velocity), and of the yaw under the yaw-rate limit, the largest of
