@@ -197,6 +197,6 @@ def test_constraints_in_manifest_and_planner_params():
     assert [r["name"] for r in m["rows"]] == ["z", "speed"]
     assert m["rows"][0] == {"name": "z", "state_index": [2], "lo": 0.5, "hi": 9.0}
     assert f"#define {p.upper()}_PLANNER_NSC 2 " in files[f"{p}_config.h"]
-    h = files[f"{p}_planner_params.h"]
+    h = files[f"{p}_config.h"]
     assert "_PLANNER_SC_HI { 9.0, 3.0 }" in h
     assert "_PLANNER_SC_LO { 0.5, -10000000000.0 }" in h
