@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import typing
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -222,11 +223,28 @@ def _as_log(log):
 
 
 
-def flight_world(cfg: Config, scenario, seed: int, t_f: float) -> tuple:
-    """The host's side of a flight at t = 0, shared by the in-process and the runner flight:
-    (seed sequence, rng_det, rng_sens, rng_wind, rng_force, camera, x0, true target, true
-    goal, the first detection (target, facing, std), s_nom).  The detection at t = 0 uses
-    the same draws as the paper's detection model (or the rendered camera)."""
+class FlightWorld(typing.NamedTuple):
+    """The host's side of a flight at t = 0 (the world, not the vehicle)."""
+    cam: Camera
+    x0: np.ndarray
+    target_true: np.ndarray     # the true tag centre at t = 0
+    x_goal_true: np.ndarray     # the noise-free goal
+    det0: tuple                 # the first detection: (target, facing, std)
+    s_nom: float
+    rng_replan: object          # the re-plan detections' stream (None when planning once)
+    n_ticks: int
+    plant: object
+    sensors: object
+    wind: "GaussMarkov"
+    force: "GaussMarkov"
+
+
+def flight_world(cfg: Config, scenario, seed: int, t_f: float, replan_hz: float,
+                 dt: float) -> FlightWorld:
+    """The world of one flight, shared by the in-process and the runner flight: the seeded
+    streams, the detection at t = 0 (the same draws as the paper's detection model, or the
+    rendered camera), the plant at x0, the sensors and the wind and force processes."""
+    from .plant import Plant, Sensors
     ss = np.random.SeedSequence([int(seed), 0x7A5])
     rng_det, rng_sens, rng_wind, rng_force = (np.random.default_rng(s) for s in ss.spawn(4))
     cam = Camera.from_config(cfg)
@@ -239,9 +257,16 @@ def flight_world(cfg: Config, scenario, seed: int, t_f: float) -> tuple:
         det0 = camera_detect(cfg, scenario, 0.0, x0, x0, rng_det)
         if det0 is None:
             raise FlightError("the camera does not detect the tag from the start state")
-    s_nom = scenario.nominal_speed(x_goal_true, t_f)
-    return (ss, rng_det, rng_sens, rng_wind, rng_force, cam, x0, target_true, x_goal_true,
-            det0, s_nom)
+    rng_replan = np.random.default_rng(ss.spawn(1)[0]) if replan_hz > 0 else None
+    plant = Plant(cfg)
+    plant.reset(x0)
+    sensors = Sensors(cfg, seed=int(rng_sens.integers(2 ** 31)), scale=scenario.sensor_noise_scale)
+    w, fe = scenario.wind, scenario.external_force
+    return FlightWorld(cam, x0, target_true, x_goal_true, det0,
+                       scenario.nominal_speed(x_goal_true, t_f), rng_replan,
+                       int(round((t_f + scenario.extra_time) / dt)) + 1, plant, sensors,
+                       GaussMarkov(w.mean, w.gust_std, w.gust_tau, dt, rng_wind),
+                       GaussMarkov(fe.constant, fe.gust_std, fe.gust_tau, dt, rng_force))
 
 
 def onboard_for(cfg: Config, lib=None, tracker=None):
@@ -303,10 +328,9 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
         raise FlightError(f"init_iterations = {init_iterations!r}: the core has "
                           f"{cfg.onboard.init_iterations} compiled in (onboard.init_iterations"
                           " of the config)")
-    from .plant import Plant, Sensors
     wall0 = time.perf_counter()
-    (ss, rng_det, rng_sens, rng_wind, rng_force, cam, x0, target_true, x_goal_true, det0,
-     s_nom) = flight_world(cfg, scenario, seed, t_f)
+    cam, x0, target_true, x_goal_true, det0, s_nom, rng_replan, n_ticks, plant, sensors, wind, \
+        force = flight_world(cfg, scenario, seed, t_f, replan_hz, dt)
     onb = onboard if onboard is not None else onboard_for(cfg, lib, tracker)
     onb.init()                                   # a fresh core for every flight
     for name, st in (("set_view", onb.set_view(scenario.desired_view)),
@@ -315,15 +339,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
         if st != 0:
             raise FlightError(f"onboard {name}: status {st}: {onb.status_string(st)}")
     status_string = onb.status_string
-    rng_replan = np.random.default_rng(ss.spawn(1)[0]) if replan_hz > 0 else None
     next_det, n_det = (1.0 / replan_hz, 1) if replan_hz > 0 else (math.inf, 0)
-    n_ticks = int(round((t_f + scenario.extra_time) / dt)) + 1
-    plant = Plant(cfg)
-    plant.reset(x0)
-    sensors = Sensors(cfg, seed=int(rng_sens.integers(2 ** 31)), scale=scenario.sensor_noise_scale)
-    w, fe = scenario.wind, scenario.external_force
-    wind = GaussMarkov(w.mean, w.gust_std, w.gust_tau, dt, rng_wind)
-    force = GaussMarkov(fe.constant, fe.gust_std, fe.gust_tau, dt, rng_force)
     moving = bool(getattr(scenario, "moving", False))
 
     T = np.empty(n_ticks)

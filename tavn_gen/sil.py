@@ -418,11 +418,9 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     command the runner is started under (an emulator for a cross-built runner);
     ``runner_args``: more tavn_runner options (e.g. ``["--rt"]``)."""
     from .detection import camera_detect, camera_frame_detection, detect, detection_std
-    from .flight import (FlightError, FlightResult, GaussMarkov, METHODS, check_replan_hz,
-                         flight_world)
+    from .flight import FlightError, FlightResult, METHODS, check_replan_hz, flight_world
     from .goal import goal_pose, goal_state
     from .metrics import compute_metrics, target_pixels
-    from .plant import Plant, Sensors
     from .rotations import wrap_angle
     if method not in METHODS:
         raise FlightError(f"method = {method!r}: allowed {', '.join(METHODS)}")
@@ -433,17 +431,9 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     plan_ticks = plan_ticks_for(plan_latency, dt)
     exe = Path(exe) if exe is not None else runner_for(cfg)
     wall0 = time.perf_counter()
-    (ss, rng_det, rng_sens, rng_wind, rng_force, cam, x0, target_true, x_goal_true, det0,
-     s_nom) = flight_world(cfg, scenario, seed, t_f)
-    rng_replan = np.random.default_rng(ss.spawn(1)[0]) if replan_hz > 0 else None
+    cam, x0, target_true, x_goal_true, det0, s_nom, rng_replan, n_ticks, plant, sensors, wind, \
+        force = flight_world(cfg, scenario, seed, t_f, replan_hz, dt)
     next_det, n_det = (1.0 / replan_hz, 1) if replan_hz > 0 else (math.inf, 0)
-    n_ticks = int(round((t_f + scenario.extra_time) / dt)) + 1
-    plant = Plant(cfg)
-    plant.reset(x0)
-    sensors = Sensors(cfg, seed=int(rng_sens.integers(2 ** 31)), scale=scenario.sensor_noise_scale)
-    w, fe = scenario.wind, scenario.external_force
-    wind = GaussMarkov(w.mean, w.gust_std, w.gust_tau, dt, rng_wind)
-    force = GaussMarkov(fe.constant, fe.gust_std, fe.gust_tau, dt, rng_force)
     moving = bool(getattr(scenario, "moving", False))
     T = np.empty(n_ticks)
     PT = np.empty((n_ticks, 3))
