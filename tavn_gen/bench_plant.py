@@ -47,10 +47,10 @@ def run(args) -> int:
     from .flight import fly, load_controllers
     from .scenario import load_scenario
     sc = load_scenario("paper-sim")
-    tracker, observer = load_controllers(cfg)
+    tracker, _ = load_controllers(cfg)
     walls = []
     for seed in range(3):
-        r = fly(cfg, sc, "pbvs", 7.0, seed=seed, tracker=tracker, observer=observer)
+        r = fly(cfg, sc, "pbvs", 7.0, seed=seed, tracker=tracker)
         walls.append(r.wall_s / (r.t[-1] / 10.0))
     print(f"| closed-loop flight (plant + C onboard core), per 10 s | "
           f"{statistics.median(walls):.3f} | {_pct(walls, 95):.3f} | {max(walls):.3f} | "

@@ -305,15 +305,13 @@ def check_plan_latency(plan_latency, dt: float):
 
 
 def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None, log=None,
-        tracker=None, observer=None, init_iterations: int | None = None, planner=None,
-        replan_hz: float = 0.0, onboard=None, plan_latency=None) -> FlightResult:
+        tracker=None, replan_hz: float = 0.0, onboard=None, plan_latency=None) -> FlightResult:
     """Fly one closed-loop flight through the onboard core (see the module docstring).
 
     ``log``: a FlightLog or an MCAP path (a CSV is written beside it).  ``onboard``: a
     loaded :class:`~tavn_gen.binding.Onboard` to reuse (else the one of ``tracker``'s or
-    ``lib``'s library, see :func:`onboard_for`); ``observer`` and ``planner`` are
-    accepted for compatibility and unused (the core holds its own).  ``init_iterations``
-    is compiled into the core (``onboard.init_iterations``); another value is an error.
+    ``lib``'s library, see :func:`onboard_for`); the core holds its own observer, planner
+    and start-up iterations (``onboard.init_iterations`` of the config, compiled in).
     ``replan_hz``: 0 plans once (the paper); > 0 re-plans online at that rate, the
     records in ``FlightResult.replans``.  ``plan_latency``: see the module docstring."""
     from .binding import ONBOARD_OVS, ONBOARD_PBVS, PLAN_SOLVE
@@ -324,10 +322,6 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     replan_hz = check_replan_hz(replan_hz)
     dt = cfg.observer.dt
     latency = check_plan_latency(plan_latency, dt)
-    if init_iterations is not None and init_iterations != cfg.onboard.init_iterations:
-        raise FlightError(f"init_iterations = {init_iterations!r}: the core has "
-                          f"{cfg.onboard.init_iterations} compiled in (onboard.init_iterations"
-                          " of the config)")
     wall0 = time.perf_counter()
     cam, x0, target_true, x_goal_true, det0, s_nom, rng_replan, n_ticks, plant, sensors, wind, \
         force = flight_world(cfg, scenario, seed, t_f, replan_hz, dt)

@@ -35,9 +35,9 @@ def hop():
 
 @pytest.mark.parametrize("method", ["ovs", "pbvs"])
 def test_short_flight_reaches_goal(cfg, lib, hop, method, tmp_path):
-    tr, ob = load_controllers(cfg, lib)
+    tr, _ = load_controllers(cfg, lib)
     log = tmp_path / f"{method}.mcap"
-    r = fly(cfg, hop, method, 3.0, seed=3, tracker=tr, observer=ob, log=log)
+    r = fly(cfg, hop, method, 3.0, seed=3, tracker=tr, log=log)
     m = r.metrics
     assert r.t.size == round(4.0 / cfg.observer.dt) + 1
     assert m["final_pos_err"] < 0.05 and m["final_yaw_err"] < math.radians(2)
@@ -56,16 +56,16 @@ def test_short_flight_reaches_goal(cfg, lib, hop, method, tmp_path):
     assert len(msgs["/pose"]) == r.t.size and len(msgs["/plan"]) == 1
     assert log.with_suffix(".csv").read_text().count("\n") == r.t.size + 1
     # deterministic: the same seed flies the same flight
-    r2 = fly(cfg, hop, method, 3.0, seed=3, tracker=tr, observer=ob)
+    r2 = fly(cfg, hop, method, 3.0, seed=3, tracker=tr)
     assert np.array_equal(r.x_true, r2.x_true) and np.array_equal(r.u, r2.u)
 
 
 def test_bad_inputs(cfg, lib, hop):
-    tr, ob = load_controllers(cfg, lib)
+    tr, _ = load_controllers(cfg, lib)
     with pytest.raises(FlightError, match="method"):
-        fly(cfg, hop, "ibvs", 2.0, tracker=tr, observer=ob)
+        fly(cfg, hop, "ibvs", 2.0, tracker=tr)
     with pytest.raises(FlightError, match="t_f"):
-        fly(cfg, hop, "pbvs", -1.0, tracker=tr, observer=ob)
+        fly(cfg, hop, "pbvs", -1.0, tracker=tr)
 
 
 def test_experiment_machinery(cfg, lib, hop, tmp_path):

@@ -191,10 +191,10 @@ def moving_short():
 @pytest.mark.compiler
 @pytest.mark.slow
 def test_replanning_follows_a_moving_target(cfg, ctl, moving_short, tmp_path):
-    tr, ob = ctl
-    once = fly(cfg, moving_short, "ovs", 5.1, seed=2, tracker=tr, observer=ob)
+    tr, _ = ctl
+    once = fly(cfg, moving_short, "ovs", 5.1, seed=2, tracker=tr)
     log = tmp_path / "replan.mcap"
-    re = fly(cfg, moving_short, "ovs", 5.1, seed=2, tracker=tr, observer=ob, replan_hz=2.0,
+    re = fly(cfg, moving_short, "ovs", 5.1, seed=2, tracker=tr, replan_hz=2.0,
              log=log)
     mo, mr = once.metrics, re.metrics
     # planning once flies to where the tag was at t = 0 and is left 0.7 m/s × 6.6 s behind
@@ -223,7 +223,7 @@ def test_replanning_follows_a_moving_target(cfg, ctl, moving_short, tmp_path):
     s = json.loads(json.dumps(json_safe(re.summary())))
     assert s["replan_hz"] == 2.0 and len(s["replans"]) == 13
     # deterministic
-    re2 = fly(cfg, moving_short, "ovs", 5.1, seed=2, tracker=tr, observer=ob, replan_hz=2.0)
+    re2 = fly(cfg, moving_short, "ovs", 5.1, seed=2, tracker=tr, replan_hz=2.0)
     assert np.array_equal(re.x_true, re2.x_true)
 
 
@@ -234,10 +234,10 @@ def test_replanning_a_static_target_changes_little(cfg, ctl):
     within 25 % of plan-once, the same max pixel error (±2 %), full view, and the goal
     reached (re-planning averages the detections: the final error to the true goal is no
     worse than plan-once + 3 cm)."""
-    tr, ob = ctl
+    tr, _ = ctl
     sc = load_scenario("paper-sim")
-    once = [fly(cfg, sc, "ovs", 6.6, seed=s, tracker=tr, observer=ob).metrics for s in (0, 1)]
-    re = [fly(cfg, sc, "ovs", 6.6, seed=s, tracker=tr, observer=ob, replan_hz=2.0).metrics
+    once = [fly(cfg, sc, "ovs", 6.6, seed=s, tracker=tr).metrics for s in (0, 1)]
+    re = [fly(cfg, sc, "ovs", 6.6, seed=s, tracker=tr, replan_hz=2.0).metrics
           for s in (0, 1)]
     avg = lambda ms, k: float(np.mean([m[k] for m in ms]))  # noqa: E731
     assert avg(re, "avg_px") <= 1.25 * avg(once, "avg_px")

@@ -100,11 +100,11 @@ def test_sweep_flights_equal_single_flights(cfg, neo_build, hop, tmp_path):
     assert res["flights"] == 4 and res["failed"] == 0 and len(rows) == 4
     assert [(r["wind.mean"], r["t_f"]) for r in rows] == [
         ("[0, 0, 0]", 2.0), ("[0, 0, 0]", 2.5), ("[0, -2, 0]", 2.0), ("[0, -2, 0]", 2.5)]
-    tr, ob = load_controllers(cfg, neo_build)
+    tr, _ = load_controllers(cfg, neo_build)
     p_i = Camera.from_config(cfg).pixel_of_view(hop.desired_view)
     for r, pt in zip(rows, grid(axes)):
         _, s = point_setup(cfg, hop, pt)
-        f = fly(cfg, s, "ovs", r["t_f"], seed=5, tracker=tr, observer=ob)
+        f = fly(cfg, s, "ovs", r["t_f"], seed=5, tracker=tr)
         for k in ("avg_px", "max_px", "final_pos_err", "rms_thrust", "tracker_failures"):
             assert r[k] == f.metrics[k], k
         e = _independent_pixels(cfg, f.x_true, hop.target_world, p_i)
