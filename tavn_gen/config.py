@@ -752,3 +752,15 @@ def load_config(path_or_name: str | Path | None = None) -> Config:
 def default_dict() -> dict:
     """The built-in ``neo`` config as a plain mapping (for tests and user copies)."""
     return yaml.safe_load(resources.files("tavn_gen.configs").joinpath("neo.yaml").read_text())
+
+
+def check_tf(t_f, name: str = "t_f", error: type = ConfigError) -> float:
+    """A final time as a float in [PLANNER_TF_MIN, PLANNER_TF_MAX] s, else ``error`` (a
+    ValueError subclass) naming ``name`` and the range: the one t_f check of every entry
+    (CLI options, scenarios, PBVS, planner, flights, experiments, sweeps)."""
+    ok = not isinstance(t_f, bool) and isinstance(t_f, (int, float, np.integer, np.floating))
+    if not (ok and math.isfinite(t_f) and PLANNER_TF_MIN <= t_f <= PLANNER_TF_MAX):
+        shown = t_f.item() if isinstance(t_f, np.generic) else t_f
+        raise error(f"{name} = {cut(repr(shown))} is out of range; allowed "
+                    f"[{PLANNER_TF_MIN:g}, {PLANNER_TF_MAX:g}] s")
+    return float(t_f)

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config
+from .config import Config, check_tf
 from .flight import (METHODS, check_plan_latency, check_replan_hz, fly, library_path,
                      load_controllers)
 from .metrics import EXTRA_FIELDS, RESULT_FIELDS, mean_over_trials
@@ -184,7 +184,8 @@ def run_experiment(cfg: Config, scenario, t_f_values=None, trials: int | None = 
     check_plan_latency(plan_latency, cfg.observer.dt)
     if not hz_values:
         raise ValueError("replan_values: expected at least one rate (0 = plan once)")
-    t_fs = tuple(float(t) for t in (scenario.t_f_values if t_f_values is None else t_f_values))
+    t_fs = tuple(check_tf(t, f"t_f_values[{i}]") for i, t in
+                 enumerate(scenario.t_f_values if t_f_values is None else t_f_values))
     trials = int(scenario.trials if trials is None else trials)
     if trials < 1:
         raise ValueError(f"trials = {trials}: must be >= 1")

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .config import NX, Config, ConfigError
+from .config import NX, Config, ConfigError, check_tf
 from .rotations import wrap_angle
 
 
@@ -67,6 +67,7 @@ def min_tf(cfg: Config, x0, x_goal) -> float:
 
 def check_min_tf(cfg: Config, x0, x_goal, t_f: float, what: str = "t_f") -> float:
     """t_f, or :class:`InfeasibleTimeError` (one line, with the figure) below :func:`min_tf`."""
+    t_f = check_tf(t_f, "t_f")
     t_min = min_tf(cfg, x0, x_goal)
     if t_f < t_min:
         raise InfeasibleTimeError(

@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera
-from .config import Config, ConfigError
+from .config import Config, ConfigError, check_tf
 from .flightlog import FlightLog
 from .metrics import compute_metrics, target_pixels
 from .observer import CObserver, observer_params
@@ -317,8 +317,7 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
     from .binding import ONBOARD_OVS, ONBOARD_PBVS, PLAN_SOLVE
     if method not in METHODS:
         raise FlightError(f"method = {method!r}: allowed {', '.join(METHODS)}")
-    if not (isinstance(t_f, (int, float)) and math.isfinite(t_f) and t_f > 0):
-        raise FlightError(f"t_f = {t_f!r}: must be a finite number of seconds > 0")
+    t_f = check_tf(t_f, "t_f")
     replan_hz = check_replan_hz(replan_hz)
     dt = cfg.observer.dt
     latency = check_plan_latency(plan_latency, dt)

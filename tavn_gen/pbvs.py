@@ -7,11 +7,10 @@ references for the tracker, not a dynamically feasible trajectory.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
-from .config import NX
+from .config import NX, check_tf
 from .rotations import unwrap_near
 from .trajectory import HOVER_G, Trajectory
 
@@ -22,9 +21,7 @@ def _check_inputs(x0, x_goal, t_f, N):
     for name, a in (("x0", x0), ("x_goal", xg)):
         if a.shape != (NX,) or not np.all(np.isfinite(a)):
             raise ValueError(f"{name}: expected {NX} finite numbers, got {a.tolist()!r}")
-    if isinstance(t_f, bool) or not isinstance(t_f, (int, float, np.floating, np.integer)) \
-            or not math.isfinite(t_f) or not t_f > 0:
-        raise ValueError(f"t_f = {t_f!r} is out of range; allowed (0, inf) s")
+    t_f = check_tf(t_f, "t_f")
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
         raise ValueError(f"N = {N!r} is out of range; allowed integers >= 1")
     return x0, xg, float(t_f), int(N)

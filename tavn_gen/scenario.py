@@ -31,8 +31,8 @@ import numpy as np
 import yaml
 
 from .camera import Camera
-from .config import (NX, PLANNER_TF_MAX, PLANNER_TF_MIN, Config, ConfigError, _build,
-                     _check_list, _check_number, _f, _opt,
+from .config import (NX, Config, ConfigError, _build, _check_list, _check_number, _f, _opt,
+                     check_tf,
                      builtin_yaml_names, cut, read_yaml, show)
 from .goal import goal_pose, goal_state
 
@@ -168,8 +168,7 @@ class Scenario:
 
     def nominal_speed(self, x_goal, t_f: float) -> float:
         """s_nom = L1 distance between start and goal positions / t_f (docs/design.md §4)."""
-        if not (math.isfinite(t_f) and t_f > 0):
-            raise ConfigError(f"t_f = {t_f!r} is out of range; allowed (0, inf)")
+        t_f = check_tf(t_f, "t_f")
         dp = np.abs(np.asarray(x_goal, float)[:3] - self.x0[:3]).sum()
         return float(dp / t_f)
 
@@ -233,9 +232,7 @@ def from_dict(data: dict, source: str = "<dict>") -> Scenario:
     tfs = data["t_f_values"]
     if not isinstance(tfs, (list, tuple)) or not tfs:
         raise ConfigError(f"t_f_values: expected a non-empty list of numbers, got {show(tfs)}")
-    md = dict(lo=PLANNER_TF_MIN, hi=PLANNER_TF_MAX, lo_open=False, hi_open=False)
-    out["t_f_values"] = tuple(_check_number(f"t_f_values[{i}]", v, float, md)
-                              for i, v in enumerate(tfs))
+    out["t_f_values"] = tuple(check_tf(v, f"t_f_values[{i}]") for i, v in enumerate(tfs))
     for key, cls in _NESTED.items():
         if key in data:
             out[key] = _build(cls, data[key], key)

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config
+from .config import Config, check_tf
 from .rotations import R_to_quat, euler_to_R, quat_to_R, quat_to_euler
 
 M_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -424,8 +424,7 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     from .rotations import wrap_angle
     if method not in METHODS:
         raise FlightError(f"method = {method!r}: allowed {', '.join(METHODS)}")
-    if not (isinstance(t_f, (int, float)) and math.isfinite(t_f) and t_f > 0):
-        raise FlightError(f"t_f = {t_f!r}: must be a finite number of seconds > 0")
+    t_f = check_tf(t_f, "t_f")
     replan_hz = check_replan_hz(replan_hz)
     dt = cfg.observer.dt
     plan_ticks = plan_ticks_for(plan_latency, dt)

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .config import Config, ConfigError
+from .config import Config, ConfigError, check_tf
 from .config import from_dict as config_from_dict
 from .flight import METHODS, check_replan_hz, library_path
 from .metrics import EXTRA_FIELDS, RESULT_FIELDS, target_pixels
@@ -100,11 +100,7 @@ def parse_axis(text: str, cfg: Config, scenario) -> Axis:
         elif key == "replan_hz":
             vals = [check_replan_hz(v) for v in vals]
         else:
-            for v in vals:
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or \
-                        not (math.isfinite(v) and 0 < v <= 1e3):
-                    raise ConfigError(f"grid axis t_f: {v!r} is out of range; allowed (0, 1000]")
-            vals = [float(v) for v in vals]
+            vals = [check_tf(v, "grid axis t_f") for v in vals]
     elif key in BASE_KEYS:
         from .config import load_config
         from .scenario import load_scenario

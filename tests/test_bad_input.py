@@ -227,3 +227,84 @@ def test_start_at_the_target_is_refused_not_solved_by_ipopt(neo_build, tmp_path)
     for planner in (None, Planner(Library(str(neo_build)))):    # IPOPT alone, and C first
         with pytest.raises(ProblemRefused):
             solve_ovs_any(cfg, scen.x0, xg, Pw, 5.0, planner)
+
+
+# --- t_f: one range, one check, every entry ----------------------------------------------
+
+BAD_TF = (0.0, 0.005, 50.5, 1000.0, -1.0, float("nan"), float("inf"), True, "5")
+TF_ENTRIES = ("interpolate", "minimum_jerk", "fly", "fly_process", "run_experiment",
+              "parse_axis", "scenario", "nominal_speed", "check_min_tf", "solve_ovs")
+
+
+def _tf_entry(which):
+    """(field named, call(t_f), which bad t_f it is asked about) of one Python entry."""
+    import numpy as np
+    from tavn_gen import experiment, feasibility, flight, initial_guess, pbvs, planner, sil, sweep
+    from tavn_gen.scenario import default_dict, from_dict
+    cfg = load_config()
+    sc = load_scenario("paper-sim")
+    xg, P = sc.goal(cfg)
+    x0 = np.asarray(sc.x0, float)
+
+    def every(tf):
+        return True
+
+    def scenario_values(tf):
+        d = default_dict("paper-sim")
+        d["t_f_values"] = [5.1, tf]
+        return from_dict(d)
+    return {
+        "interpolate": ("t_f", lambda tf: pbvs.interpolate(x0, xg, tf, 55), every),
+        "minimum_jerk": ("t_f", lambda tf: initial_guess.minimum_jerk(x0, xg, tf, 55), every),
+        "fly": ("t_f", lambda tf: flight.fly(cfg, sc, "ovs", tf), every),
+        "fly_process": ("t_f", lambda tf: sil.fly_process(cfg, sc, "ovs", tf), every),
+        "run_experiment": ("t_f_values[1]", lambda tf: experiment.run_experiment(
+            cfg, sc, t_f_values=[5.1, tf]), every),
+        # YAML text: "5" is the number 5 there; true is tested below
+        "parse_axis": ("grid axis t_f", lambda tf: sweep.parse_axis(
+            f"t_f=[5.1, {tf!r}]", cfg, sc), lambda tf: isinstance(tf, float)),
+        "scenario": ("t_f_values[1]", scenario_values, every),
+        "nominal_speed": ("t_f", lambda tf: sc.nominal_speed(xg, tf), every),
+        "check_min_tf": ("t_f", lambda tf: feasibility.check_min_tf(cfg, x0, xg, tf), every),
+        # t_f <= 0, NaN and non-numbers meet the planner's own (0, 1000] check first
+        # (tests/test_planner.py); the rest of the range is the shared one
+        "solve_ovs": ("t_f", lambda tf: planner.solve_ovs(cfg, x0, xg, P, tf),
+                      lambda tf: isinstance(tf, float) and 0.0 < tf < float("inf")),
+    }[which]
+
+
+@pytest.mark.parametrize("which", TF_ENTRIES)
+def test_every_tf_entry_refuses_the_same_range_in_one_line(which):
+    name, call, asks = _tf_entry(which)
+    asked = [tf for tf in BAD_TF if asks(tf)]
+    assert len(asked) >= 3
+    for tf in asked:
+        with pytest.raises(ValueError) as e:
+            call(tf)
+        msg = str(e.value)
+        assert "\n" not in msg and len(msg) < 300, msg
+        assert msg.startswith(f"{name} = ") and msg.endswith("allowed [0.01, 50] s"), (tf, msg)
+
+
+def test_tf_check_allows_the_range_ends_and_numpy_numbers():
+    import numpy as np
+    from tavn_gen.config import PLANNER_TF_MAX, PLANNER_TF_MIN, check_tf
+    assert (PLANNER_TF_MIN, PLANNER_TF_MAX) == (0.01, 50.0)
+    assert check_tf(0.01) == 0.01 and check_tf(50) == 50.0 and type(check_tf(50)) is float
+    assert check_tf(np.float64(6.6)) == 6.6 and check_tf(np.int64(5)) == 5.0
+    with pytest.raises(ConfigError, match=r"^t_f = 60.0 is out of range; allowed \[0.01, 50\] s$"):
+        check_tf(np.float64(60.0))
+    from tavn_gen.sweep import parse_axis
+    assert parse_axis("t_f=[0.01, 50]", load_config(), load_scenario("paper-sim")).values \
+        == (0.01, 50.0)
+    with pytest.raises(ConfigError, match=r"^grid axis t_f = True is out of range"):
+        parse_axis("t_f=[true]", load_config(), load_scenario("paper-sim"))
+
+
+@pytest.mark.parametrize("args,words", [
+    (("sweep", "--grid", "t_f=[5.1, 60]"), ["grid axis t_f = 60", "[0.01, 50] s"]),
+    (("fly", "--tf", "50.5"), ["--tf = 50.5", "[0.01, 50] s"]),
+    (("experiment", "--tf", "0.005"), ["--tf = 0.005", "[0.01, 50] s"]),
+])
+def test_tf_options_exit_2_in_one_line(tmp_path, args, words):
+    _one_line_exit_2(_cli(*args, cwd=tmp_path), *words)

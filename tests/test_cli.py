@@ -30,7 +30,7 @@ def test_help_lists_every_subcommand():
     (("build", "--config", "/no/such.yaml"), ["no such file"]),
     (("experiment", "--scheduler", "local:0"), ["local:N", "256"]),
     (("experiment", "--retries", "-1"), ["retries", "[0, 100]"]),
-    (("sweep", "--grid", "t_f=[-1]"), ["t_f", "(0, 1000]"]),
+    (("sweep", "--grid", "t_f=[-1]"), ["grid axis t_f = -1", "[0.01, 50] s"]),
 ])
 def test_bad_arguments_exit_2_in_one_line(args, words):
     r = _cli(*args)

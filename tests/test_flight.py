@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from tavn_gen import codegen
+from tavn_gen.config import ConfigError
 from tavn_gen.experiment import run_experiment, write_results
 from tavn_gen.detection import detected_target
 from tavn_gen.flight import FlightError, fly, load_controllers
@@ -64,7 +65,7 @@ def test_bad_inputs(cfg, lib, hop):
     tr, _ = load_controllers(cfg, lib)
     with pytest.raises(FlightError, match="method"):
         fly(cfg, hop, "ibvs", 2.0, tracker=tr)
-    with pytest.raises(FlightError, match="t_f"):
+    with pytest.raises(ConfigError, match=r"t_f = -1.0 is out of range; allowed \[0.01, 50\] s"):
         fly(cfg, hop, "pbvs", -1.0, tracker=tr)
 
 

@@ -42,7 +42,7 @@ def test_axis_keys_resolve_to_scenario_or_config(cfg, hop):
 @pytest.mark.parametrize("text,words", [
     ("wind.mean", ["KEY=[v1"]),
     ("nosuch=[1]", ["nosuch", "unknown key", "wind", "tracker"]),
-    ("t_f=[0]", ["t_f", "(0, 1000]"]),
+    ("t_f=[0]", ["grid axis t_f = 0", "[0.01, 50] s"]),
     ("t_f=3", ["non-empty YAML list"]),
     ("method=[ibvs]", ["ibvs", "ovs, pbvs"]),
     ("replan_hz=[50]", ["replan_hz", "[0, 20]"]),

@@ -3,23 +3,19 @@
 before any work is done."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from ..config import PLANNER_TF_MAX as TF_MAX
 from ..config import PLANNER_TF_MIN as TF_MIN
 from ..config import ConfigError, cut
+from ..config import check_tf as config_check_tf
 
 SEED_MAX = 2 ** 63 - 1
 
 
 def check_tf(option: str, tf) -> float:
-    """A final time in [TF_MIN, TF_MAX] s."""
-    if isinstance(tf, bool) or not isinstance(tf, (int, float)) or not math.isfinite(tf) \
-            or not TF_MIN <= tf <= TF_MAX:
-        raise ConfigError(f"{option} = {cut(repr(tf))} is out of range; allowed "
-                          f"[{TF_MIN:g}, {TF_MAX:g}] s")
-    return float(tf)
+    """A final time in [TF_MIN, TF_MAX] s (:func:`tavn_gen.config.check_tf`)."""
+    return config_check_tf(tf, option)
 
 
 def check_int(option: str, value, lo: int, hi: int) -> int:
