@@ -47,3 +47,27 @@ def test_non_mapping_yaml_is_a_short_error(tmp_path):
     r = _cli("config", "show", "--config", str(f))
     assert r.returncode == 2
     assert "expected a mapping" in r.stderr and len(r.stderr) < 300
+
+
+def test_experiment_and_sweep_share_the_cluster_options():
+    """One declaration (commands/args.py): the same flags, defaults, choices and help text."""
+    import argparse
+    from tavn_gen.cli import build_parser
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    shared = ("scenario", "config", "scheduler", "retries", "worker_lib")
+
+    def block(name):
+        acts = {a.dest: a for a in sub.choices[name]._actions}
+        return [(d, acts[d].option_strings, acts[d].default, acts[d].choices, acts[d].help)
+                for d in shared]
+    assert block("experiment") == block("sweep")
+    assert block("sweep")[4] == (
+        "worker_lib", ["--worker-lib"], "ship", ("ship", "build"),
+        "with --scheduler: ship the generated sources to the workers (compiled there) or let "
+        "each worker generate them from the config")
+    assert block("sweep")[3] == ("retries", ["--retries"], 1, None,
+                                 "with --scheduler: retries of a flight that raised (default 1)")
+    for name in ("experiment", "sweep"):
+        r = _cli(name, "--help")
+        assert r.returncode == 0
+        assert "[--scheduler ADDRESS]" in r.stdout and "--worker-lib {ship,build}" in r.stdout

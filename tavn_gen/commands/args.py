@@ -1,6 +1,6 @@
-"""Checks of command-line values shared by the subcommands: each raises
-:class:`~tavn_gen.config.ConfigError` (exit 2) naming the option and the allowed range,
-before any work is done."""
+"""Checks of command-line values shared by the subcommands, and the option blocks more
+than one subcommand declares.  Each check raises :class:`~tavn_gen.config.ConfigError`
+(exit 2) naming the option and the allowed range, before any work is done."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -53,3 +53,33 @@ def check_out_dir(option: str, path) -> Path:
                                   "expected a directory")
             break
     return p
+
+
+# --------------------------------------------------------------- shared option blocks
+def add_scenario_arguments(p) -> None:
+    """The scenario (positional) and --config of ``tavn-gen experiment`` and ``sweep``."""
+    p.add_argument("scenario", nargs="?", default="paper-sim", metavar="NAME|FILE",
+                   help="built-in scenario name or scenario YAML (default: paper-sim)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="vehicle config YAML, or a built-in name (default: neo)")
+
+
+def add_cluster_arguments(p) -> None:
+    """--scheduler, --retries, --worker-lib of ``tavn-gen experiment`` and ``tavn-gen sweep``."""
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="fly on a Dask distributed cluster: a scheduler address "
+                        "(tcp://host:8786) or local[:N] for N local worker processes "
+                        "(default: this machine's process pool)")
+    p.add_argument("--retries", type=int, default=1,
+                   help="with --scheduler: retries of a flight that raised (default 1)")
+    p.add_argument("--worker-lib", choices=("ship", "build"), default="ship",
+                   help="with --scheduler: ship the generated sources to the workers "
+                        "(compiled there) or let each worker generate them from the config")
+
+
+def check_cluster_arguments(args) -> None:
+    """ConfigError (exit 2) for a bad --scheduler local:N or --retries, before any flight."""
+    from ..cluster import check_retries, parse_local
+    if args.scheduler is not None:
+        parse_local(args.scheduler)
+    check_retries(args.retries)

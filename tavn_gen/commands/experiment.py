@@ -1,12 +1,11 @@
 """``tavn-gen experiment``: the paper-sim experiment, the paper's tables and figures."""
 from __future__ import annotations
 
+from .args import add_cluster_arguments, add_scenario_arguments, check_cluster_arguments
+
 
 def add_arguments(p) -> None:
-    p.add_argument("scenario", nargs="?", default="paper-sim", metavar="NAME|FILE",
-                   help="built-in scenario name or scenario YAML (default: paper-sim)")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    add_scenario_arguments(p)
     p.add_argument("--trials", type=int, default=None,
                    help="trials per (method, t_f) (default: the scenario's, 10 for paper-sim)")
     p.add_argument("--tf", type=float, nargs="+", default=None, metavar="S",
@@ -31,27 +30,6 @@ def add_arguments(p) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_cluster_arguments(p)
-
-
-def add_cluster_arguments(p) -> None:
-    """--scheduler, --retries, --worker-lib (shared with ``tavn-gen sweep``)."""
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="fly on a Dask distributed cluster: a scheduler address "
-                        "(tcp://host:8786) or local[:N] for N local worker processes "
-                        "(default: this machine's process pool)")
-    p.add_argument("--retries", type=int, default=1,
-                   help="with --scheduler: retries of a flight that raised (default 1)")
-    p.add_argument("--worker-lib", choices=("ship", "build"), default="ship",
-                   help="with --scheduler: ship the generated sources to the workers "
-                        "(compiled there) or let each worker generate them from the config")
-
-
-def check_cluster_arguments(args) -> None:
-    """ConfigError (exit 2) for a bad --scheduler local:N or --retries, before any flight."""
-    from ..cluster import check_retries, parse_local
-    if args.scheduler is not None:
-        parse_local(args.scheduler)
-    check_retries(args.retries)
 
 
 def run(args) -> int:

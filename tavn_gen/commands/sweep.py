@@ -1,13 +1,11 @@
 """``tavn-gen sweep``: experiment flights over a grid of scenario and config values."""
 from __future__ import annotations
 
+from .args import add_cluster_arguments, add_scenario_arguments, check_cluster_arguments
+
 
 def add_arguments(p) -> None:
-    from .experiment import add_cluster_arguments
-    p.add_argument("scenario", nargs="?", default="paper-sim", metavar="NAME|FILE",
-                   help="built-in scenario name or scenario YAML (default: paper-sim)")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    add_scenario_arguments(p)
     p.add_argument("--grid", action="append", default=[], metavar="KEY=[V1,V2,...]",
                    help="a grid axis (repeatable): t_f, method, replan_hz, a scenario key "
                         "(wind.mean, wind.gust_std, ...) or a config key (tracker.Q.0, ...) "
@@ -30,7 +28,6 @@ def run(args) -> int:
     from ..config import ConfigError, load_config
     from ..scenario import load_scenario
     from ..sweep import format_summary, parse_axis, run_sweep, sweep_figure, write_csv
-    from .experiment import check_cluster_arguments
     check_cluster_arguments(args)
     cfg = load_config(args.config)
     sc = load_scenario(args.scenario)
