@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .config import ConfigError
+from .folder_lock import folder_lock
 
 BUILD_SUFFIXES = (".o", ".a", ".so", ".dylib", ".dll")
 WORKER_LIBS = ("ship", "build")
@@ -81,7 +82,7 @@ class LibraryBundle:
         machine, under a file lock); returns the shared library's path."""
         from . import codegen
         out = Path(root) / f"shipped-{self.digest[:16]}"
-        with _file_lock(out):
+        with folder_lock(out):
             stamp = out / ".digest"
             if not (stamp.is_file() and stamp.read_text() == self.digest):
                 out.mkdir(parents=True, exist_ok=True)
@@ -89,20 +90,6 @@ class LibraryBundle:
                     (out / name).write_bytes(data)
                 stamp.write_text(self.digest)
             return codegen.compile_library(out)
-
-
-@contextlib.contextmanager
-def _file_lock(path: Path):
-    """An exclusive lock on ``<path>.lock`` (between the processes of one machine)."""
-    import fcntl
-    lock = Path(str(path) + ".lock")
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock, "w") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _cache_root() -> Path:
@@ -117,13 +104,10 @@ _FLIGHT_LOCK = threading.Lock()
 def _library_on_worker(cfg, lib) -> str:
     """The compiled library for ``lib``: a bundle (compiled here), a local path, or None
     (generated here from the config, :func:`tavn_gen.flight.library_path`)."""
-    from .flight import cache_dir, library_path
+    from .flight import library_path
     if isinstance(lib, LibraryBundle):
         return str(lib.install(_cache_root()))
-    if lib is None:
-        with _file_lock(cache_dir(cfg)):
-            return str(library_path(cfg))
-    return str(library_path(cfg, lib))
+    return str(library_path(cfg, lib))      # lib None: built under the cache folder's lock
 
 
 def run_flight(cfg, scenario, lib, task: tuple, fly_one=None) -> dict:

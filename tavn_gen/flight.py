@@ -176,21 +176,25 @@ def cache_dir(cfg: Config) -> Path:
 def library_path(cfg: Config, lib=None, build: bool = True) -> Path:
     """The compiled library for ``cfg``: ``lib`` if given, else ``generated/<name>/`` when it
     was generated from this very config, else a per-config-hash cache folder (generated
-    there when missing, so committed output is never overwritten); compiled with make."""
+    there when missing, so committed output is never overwritten); compiled with make,
+    in the cache under the folder's lock (:mod:`tavn_gen.folder_lock`)."""
     if lib is not None:
         return Path(lib)
     from . import codegen
+    from .folder_lock import folder_lock
     out = codegen.default_out(cfg)
-    if not _built_for(out, cfg):
-        out = cache_dir(cfg)
+    if _built_for(out, cfg):
+        # make is incremental: this compiles a generated folder whose library is missing
+        # or older than its sources, and costs a few ms otherwise
+        return codegen.compile_library(out)
+    out = cache_dir(cfg)
+    with folder_lock(out):
         if not _built_for(out, cfg):
             if not build:
                 raise FlightError(f"no library for config {cfg.name!r} (hash {cfg.codegen_hash()[:12]}):"
                                   " run `tavn-gen build --build`")
             codegen.generate(cfg, out)
-    # make is incremental: this compiles a generated folder whose library is missing or
-    # older than its sources, and costs a few ms otherwise
-    return codegen.compile_library(out)
+        return codegen.compile_library(out)
 
 
 def load_controllers(cfg: Config, lib=None):

@@ -120,8 +120,10 @@ def runner_for(cfg: Config) -> Path:
     """The runner built against the config's generated folder (built when missing; make
     is incremental), in the per-config cache folder next to the generated library."""
     from .flight import cache_dir, library_path
+    from .folder_lock import folder_lock
     gen = library_path(cfg).parent
-    return build_runner(gen, cache_dir(cfg) / "runner")
+    with folder_lock(cache_dir(cfg) / "runner"):
+        return build_runner(gen, cache_dir(cfg) / "runner")
 
 
 # ---------------------------------------------------------------- the process
