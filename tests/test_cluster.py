@@ -11,7 +11,7 @@ import pytest
 from tavn_gen import cluster
 from tavn_gen.experiment import ExperimentError, _fly_one, run_experiment
 from tavn_gen.metrics import EXTRA_FIELDS, RESULT_FIELDS
-from tavn_gen.scenario import default_dict, from_dict
+from tavn_gen.scenario import from_dict
 
 distributed = pytest.importorskip("distributed")
 import cloudpickle  # noqa: E402  (a dependency of distributed)
@@ -27,12 +27,9 @@ EXACT = tuple(f for f in RESULT_FIELDS + EXTRA_FIELDS + ("qp_iter_max",)
 
 
 @pytest.fixture(scope="module")
-def hop():
+def hop(hop_dict):
     """paper-sim with the start 2 m short of the goal: short flights (2 s + 0.5 s)."""
-    d = default_dict("paper-sim")
-    d.update(name="hop", start=[6.0, 0.0, 9.4, 0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
-             extra_time=0.5, t_f_values=[2.0], trials=2)
-    return from_dict(d)
+    return from_dict(hop_dict(extra_time=0.5, t_f_values=[2.0], trials=2))
 
 
 @pytest.fixture(scope="module")

@@ -7,20 +7,12 @@ import numpy as np
 import pytest
 import yaml
 
+from edits import with_value
 from tavn_gen.config import ConfigError, default_dict, from_dict, load_config
 
 
 def _with(path, value):
-    d = copy.deepcopy(default_dict())
-    node = d
-    keys = path.split(".")
-    for k in keys[:-1]:
-        node = node[k]
-    if value is KeyError:
-        del node[keys[-1]]
-    else:
-        node[keys[-1]] = value
-    return d
+    return with_value(default_dict(), path, value)
 
 
 def test_default_loads(cfg):

@@ -13,7 +13,7 @@ from tavn_gen.detection import detected_target
 from tavn_gen.flight import FlightError, fly, load_controllers
 from tavn_gen.flightlog import read_mcap
 from tavn_gen.report import experiment_figures, format_tables
-from tavn_gen.scenario import default_dict, from_dict
+from tavn_gen.scenario import from_dict
 
 pytestmark = [pytest.mark.compiler, pytest.mark.slow]
 
@@ -26,12 +26,9 @@ def lib(cfg, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def hop():
+def hop(hop_dict):
     """paper-sim with the start 2 m short of the goal (level, facing the tag)."""
-    d = default_dict("paper-sim")
-    d.update(name="hop", start=[6.0, 0.0, 9.4, 0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
-             extra_time=1.0, t_f_values=[3.0], trials=1)
-    return from_dict(d)
+    return from_dict(hop_dict(extra_time=1.0, t_f_values=[3.0], trials=1))
 
 
 @pytest.mark.parametrize("method", ["ovs", "pbvs"])

@@ -13,8 +13,7 @@ import pytest
 
 from oracles import FlightReference, MovingGoal, TargetPredictor
 from tavn_gen import binding
-from tavn_gen.binding import (ONBOARD_MODES, ONBOARD_OVS, ONBOARD_PBVS, PLAN_GOAL, PLAN_SOLVE,
-                              Onboard)
+from tavn_gen.binding import ONBOARD_MODES, ONBOARD_OVS, ONBOARD_PBVS, PLAN_GOAL, PLAN_SOLVE
 from tavn_gen.camera import Camera
 from tavn_gen.detection import camera_frame_detection
 from tavn_gen.goal import goal_from_detection, goal_pose, goal_state, target_from_detection
@@ -30,16 +29,6 @@ X0 = np.array([8.0, -12.0, 14.0, 0.0, 0.0, 1.918, 0.0, 0.0, 0.0])
 VIEW = np.array([0.0, 0.0, 4.0])
 D = ctypes.POINTER(ctypes.c_double)
 FIRMWARE = str(Path(__file__).resolve().parents[1] / "firmware_host")
-
-
-@pytest.fixture
-def onb(neo_build):
-    return Onboard(neo_build)
-
-
-@pytest.fixture(scope="module")
-def cam(cfg):
-    return Camera.from_config(cfg)
 
 
 def mode(o):

@@ -10,7 +10,6 @@ import pytest
 
 from tavn_gen import binding, codegen
 from tavn_gen.binding import Onboard
-from tavn_gen.camera import Camera
 from tavn_gen.config import ConfigError, default_dict, from_dict
 from tavn_gen.goal import equilibrium_attitude, goal_pose, goal_state, wind_aware_goal
 from tavn_gen.planner import solve_ovs
@@ -20,16 +19,6 @@ pytestmark = pytest.mark.compiler
 
 VIEW = np.array([0.0, 0.0, 4.0])
 D = ctypes.POINTER(ctypes.c_double)
-
-
-@pytest.fixture
-def onb(neo_build):
-    return Onboard(neo_build)
-
-
-@pytest.fixture(scope="module")
-def cam(cfg):
-    return Camera.from_config(cfg)
 
 
 def _build(tmp_path_factory, name, **changes):

@@ -1,25 +1,16 @@
-import copy
 
 import numpy as np
 import pytest
 import yaml
 
+from edits import with_value
 from tavn_gen.camera import Camera
 from tavn_gen.config import ConfigError
 from tavn_gen.scenario import builtin_names, default_dict, from_dict, load_scenario
 
 
 def _with(path, value):
-    d = copy.deepcopy(default_dict())
-    node = d
-    keys = path.split(".")
-    for k in keys[:-1]:
-        node = node[k]
-    if value is KeyError:
-        del node[keys[-1]]
-    else:
-        node[keys[-1]] = value
-    return d
+    return with_value(default_dict(), path, value)
 
 
 def test_paper_sim_loads():

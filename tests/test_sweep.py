@@ -18,11 +18,8 @@ from tavn_gen.sweep import (Axis, format_summary, grid, parse_axis, point_setup,
 
 
 @pytest.fixture(scope="module")
-def hop():
-    d = default_dict("paper-sim")
-    d.update(name="hop", start=[6.0, 0.0, 9.4, 0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
-             extra_time=0.5, t_f_values=[2.0], trials=1)
-    return from_dict(d)
+def hop(hop_dict):
+    return from_dict(hop_dict(extra_time=0.5, t_f_values=[2.0], trials=1))
 
 
 def test_axis_keys_resolve_to_scenario_or_config(cfg, hop):
@@ -57,16 +54,14 @@ def test_bad_axes_are_config_errors(cfg, hop, text, words):
         assert w in str(e.value)
 
 
-def test_grid_points_are_what_the_loaders_build(cfg, hop):
+def test_grid_points_are_what_the_loaders_build(cfg, hop, hop_dict):
     axes = [parse_axis("wind.mean=[[0,-2,0]]", cfg, hop),
             parse_axis("wind.gust_std=[0, 1]", cfg, hop),
             parse_axis("tracker.Q.0=[40]", cfg, hop)]
     pts = grid(axes)
     assert len(pts) == 2 and pts[1]["scenario.wind.gust_std"] == 1
     c, s = point_setup(cfg, hop, pts[1])
-    sd = default_dict("paper-sim")
-    sd.update(name="hop", start=[6.0, 0.0, 9.4, 0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
-              extra_time=0.5, t_f_values=[2.0], trials=1)
+    sd = hop_dict(extra_time=0.5, t_f_values=[2.0], trials=1)
     sd["wind"].update(mean=[0, -2, 0], gust_std=1)
     cd = config_dict()
     cd["tracker"]["Q"][0] = 40
@@ -142,11 +137,9 @@ def test_sweep_cli_errors_exit_2(tmp_path):
 
 @pytest.mark.compiler
 @pytest.mark.slow
-def test_sweep_cli_end_to_end(neo_build, tmp_path):
+def test_sweep_cli_end_to_end(neo_build, tmp_path, hop_dict):
     import yaml
-    d = default_dict("paper-sim")
-    d.update(name="hop", start=[6.0, 0.0, 9.4, 0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
-             extra_time=0.5, t_f_values=[2.0], trials=1)
+    d = hop_dict(extra_time=0.5, t_f_values=[2.0], trials=1)
     sc = tmp_path / "hop.yaml"
     sc.write_text(yaml.safe_dump(d))
     r = subprocess.run([sys.executable, "-m", "tavn_gen.cli", "sweep", str(sc), "--lib",
