@@ -23,8 +23,8 @@ class NotAvailable(RuntimeError):
 
 
 def _add_config(p):
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    from .commands.args import add_config_argument
+    add_config_argument(p)
 
 
 def _cmd_config(args) -> int:

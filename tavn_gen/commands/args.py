@@ -56,12 +56,25 @@ def check_out_dir(option: str, path) -> Path:
 
 
 # --------------------------------------------------------------- shared option blocks
+def add_config_argument(p) -> None:
+    """--config, of every subcommand that loads a vehicle config."""
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="vehicle config YAML, or a built-in name (default: neo)")
+
+
+def add_plan_latency_argument(p) -> None:
+    """--plan-latency of ``tavn-gen fly`` and ``tavn-gen experiment``."""
+    p.add_argument("--plan-latency", type=float, default=None, metavar="S",
+                   help="modelled planning latency: a plan is handed to the control loop this "
+                        "long after its detection, rounded up to whole ticks (default: one "
+                        "control period; 0 = idealised, planned before the tick)")
+
+
 def add_scenario_arguments(p) -> None:
     """The scenario (positional) and --config of ``tavn-gen experiment`` and ``sweep``."""
     p.add_argument("scenario", nargs="?", default="paper-sim", metavar="NAME|FILE",
                    help="built-in scenario name or scenario YAML (default: paper-sim)")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    add_config_argument(p)
 
 
 def add_cluster_arguments(p) -> None:

@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import importlib
 
+from .args import add_config_argument
+
 
 def add_arguments(p):
     p.add_argument("target", choices=("tracker", "planner", "plant"), help="what to benchmark")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    add_config_argument(p)
     p.add_argument("--N", type=int, default=None, help="horizon (default: from the config)")
     p.add_argument("--steps", type=int, default=2000, help="closed-loop steps to time")
     p.add_argument("--solves", type=int, default=52,

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .args import add_config_argument
+
 
 def add_arguments(p):
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    add_config_argument(p)
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output folder (default: generated/<config name>/)")
     p.add_argument("--build", action="store_true",

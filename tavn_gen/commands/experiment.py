@@ -1,7 +1,8 @@
 """``tavn-gen experiment``: the paper-sim experiment, the paper's tables and figures."""
 from __future__ import annotations
 
-from .args import add_cluster_arguments, add_scenario_arguments, check_cluster_arguments
+from .args import (add_cluster_arguments, add_plan_latency_argument, add_scenario_arguments,
+                   check_cluster_arguments)
 
 
 def add_arguments(p) -> None:
@@ -13,10 +14,7 @@ def add_arguments(p) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="worker processes (default: the number of cores available)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial i uses seed + i)")
-    p.add_argument("--plan-latency", type=float, default=None, metavar="S",
-                   help="modelled planning latency: a plan is handed to the control loop this "
-                        "long after its detection, rounded up to whole ticks (default: one "
-                        "control period; 0 = idealised, planned before the tick)")
+    add_plan_latency_argument(p)
     p.add_argument("--runner", choices=("inprocess", "process"), default="inprocess",
                    help="inprocess: the onboard core through ctypes (default); process: every "
                         "flight through tavn_runner on loopback UDP in lockstep (MAVLink)")

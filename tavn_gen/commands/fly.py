@@ -6,10 +6,11 @@ import math
 import sys
 from pathlib import Path
 
+from .args import add_config_argument, add_plan_latency_argument
+
 
 def add_arguments(p) -> None:
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    add_config_argument(p)
     p.add_argument("--method", choices=("ovs", "pbvs"), default="ovs",
                    help="OVS plan (paper eq. 4) or PBVS interpolation (default: ovs)")
     p.add_argument("--tf", type=float, default=6.6, metavar="S",
@@ -21,10 +22,7 @@ def add_arguments(p) -> None:
                    help="online re-planning rate in Hz: a fresh detection, a constant-velocity "
                         "prediction of the target and a warm-started re-plan at that rate "
                         "(0 = plan once at the start, as the paper; default: 0)")
-    p.add_argument("--plan-latency", type=float, default=None, metavar="S",
-                   help="modelled planning latency: a plan is handed to the control loop this "
-                        "long after its detection, rounded up to whole ticks (default: one "
-                        "control period; 0 = idealised, planned before the tick)")
+    add_plan_latency_argument(p)
     p.add_argument("--runner", choices=("inprocess", "process"), default="inprocess",
                    help="inprocess: the onboard core through ctypes (default); process: "
                         "tavn_runner started on loopback UDP, the plant plays the autopilot "

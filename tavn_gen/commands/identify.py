@@ -10,11 +10,11 @@ from pathlib import Path
 
 from ..config import ConfigError, load_config
 from ..identify import identify, replace_model_block, stderr_progress
+from .args import add_config_argument
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--config", default=None, metavar="FILE",
-                        help="vehicle config YAML, or a built-in name (default: neo)")
+    add_config_argument(parser)
     parser.add_argument("--write", default=None, metavar="FILE",
                         help="write a copy of the config YAML with the model: values replaced "
                              "by the identified ones (everything else, comments included, kept)")

@@ -19,7 +19,7 @@ from ..pbvs import interpolate
 from ..planner import PlanResult, pixel_errors, solve_ovs_any
 from ..scenario import load_scenario
 
-from .args import TF_MAX, TF_MIN, check_out_file, check_seed, check_tf
+from .args import TF_MAX, TF_MIN, add_config_argument, check_out_file, check_seed, check_tf
 
 
 def add_arguments(p) -> None:
@@ -29,8 +29,7 @@ def add_arguments(p) -> None:
                    help="scenario YAML or built-in name (default: paper-sim)")
     p.add_argument("--method", choices=("ovs", "pbvs"), default="ovs",
                    help="ovs: the optimal planner (eq. 4); pbvs: linear interpolation")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="vehicle config YAML, or a built-in name (default: neo)")
+    add_config_argument(p)
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="perturb the detected goal with the scenario's detection noise "
                         "(default: the noise-free goal)")
