@@ -421,6 +421,124 @@ static const tavn_onboard_plan *newest_plan(const tavn_onboard *o)
     return NULL;
 }
 
+/* ------------------------------------------------------------------ yaw-rate response */
+#define YAW_RATE_MAGIC 0x79617772
+
+static int in_range(double v, double lo, double hi) { return tavn_finite(v) && v >= lo && v <= hi; }
+
+int tavn_onboard_yaw_rate_init(tavn_onboard_yaw_rate *c, double gain, double tau,
+                               double tau_closed, double bandwidth, double dt, double u_min,
+                               double u_max)
+{
+    double b, p;
+    if (!c) return TAVN_ERR_NULL;
+    c->magic = 0;
+    if (!(in_range(gain, 1e-12, 1e3) && in_range(tau, 1e-12, 1e3)
+          && in_range(tau_closed, 1e-12, 1e3) && in_range(dt, 1e-12, 1e3)
+          && in_range(bandwidth, 0.0, 1e4) && tavn_finite(u_min) && tavn_finite(u_max)
+          && u_min < 0.0 && u_max > 0.0))
+        return TAVN_ERR_ARGUMENT;
+    memset(c, 0, sizeof *c);
+    c->gain = gain;
+    c->tau = tau;
+    c->tau_closed = tau_closed;
+    c->bandwidth = bandwidth;
+    c->dt = dt;
+    c->u_min = u_min;
+    c->u_max = u_max;
+    c->a = exp(-dt / tau);
+    c->beta = tau * (1.0 - c->a);
+    b = exp(-dt / tau_closed);
+    c->boost = (1.0 - b) / (1.0 - c->a);
+    if (!(tavn_finite(c->boost) && c->beta > 0.0)) return TAVN_ERR_ARGUMENT;
+    if (bandwidth > 0.0) {
+        /* observer x+ = A x + B u, y = yaw, corrected x += L (y - yaw_hat): the error
+         * matrix (I - L C) A has trace 2p and determinant p^2 (both poles at p) */
+        p = exp(-bandwidth * dt);
+        c->L1 = 1.0 - p * p / c->a;
+        c->L2 = (p - c->a) * (p - c->a) / (c->a * c->beta);
+        if (!(tavn_finite(c->L1) && tavn_finite(c->L2))) return TAVN_ERR_ARGUMENT;
+    }
+    c->magic = YAW_RATE_MAGIC;
+    return TAVN_OK;
+}
+
+/* the model advanced by dt with the command u held: yaw by the exact integral of r */
+static void yaw_rate_advance(tavn_onboard_yaw_rate *c, double u)
+{
+    double ku = c->gain * u;
+    c->psi_hat += ku * c->dt + (c->r_hat - ku) * c->beta;
+    c->r_hat = c->a * c->r_hat + (1.0 - c->a) * ku;
+    c->u_sent = u;
+}
+
+int tavn_onboard_yaw_rate_command(tavn_onboard_yaw_rate *c, double u_track, double psi_meas,
+                                  int have_meas, double *u_sent)
+{
+    double u;
+    int s_meas = TAVN_OK, s_u;
+    if (!c) return TAVN_ERR_NULL;
+    if (c->magic != YAW_RATE_MAGIC) {
+        if (u_sent) *u_sent = 0.0;
+        return TAVN_ERR_NOT_INITIALIZED;
+    }
+    if (!u_sent) return TAVN_ERR_NULL;
+    if (have_meas && c->bandwidth > 0.0) {
+        s_meas = tavn_check_input(&psi_meas, 1);   /* a bad yaw: no correction */
+        if (s_meas == TAVN_OK && !c->have_psi) {
+            c->psi_hat = psi_meas;
+            c->have_psi = 1;
+        } else if (s_meas == TAVN_OK) {
+            double e = psi_meas - c->psi_hat;
+            c->psi_hat += c->L1 * e;
+            c->r_hat += c->L2 * e;
+        }
+    }
+    s_u = tavn_check_input(&u_track, 1);
+    if (s_u == TAVN_OK) {
+        c->u_track = u_track;
+        u = (c->r_hat + c->boost * (u_track - c->r_hat)) / c->gain;
+    } else {
+        u = c->r_hat / c->gain;            /* a bad command: hold the model's present rate */
+    }
+    if (!tavn_finite(u)) u = 0.0;
+    c->saturated = u < c->u_min || u > c->u_max;
+    u = tavn_clampd(u, c->u_min, c->u_max);
+    c->n_commands += 1;
+    c->n_saturated += c->saturated;
+    yaw_rate_advance(c, u);
+    if (!(tavn_finite(c->r_hat) && tavn_finite(c->psi_hat))) {   /* never: bounded inputs */
+        c->r_hat = c->psi_hat = 0.0;
+        c->have_psi = 0;
+    }
+    *u_sent = u;
+    if (s_u) return s_u;
+    if (s_meas) return s_meas;
+    return c->saturated ? TAVN_ONBOARD_YAW_RATE_SATURATED : TAVN_OK;
+}
+
+/* the command sent on the yaw-rate axis: with onboard.yaw_rate the compensator's for the
+ * tracker's u_out[2] (track), else the model advanced with what is sent (the safe command) */
+static void yaw_rate_send(tavn_onboard *o, double u_out[NU], int track, int meas)
+{
+#ifdef TAVN_ONBOARD_YAW_RATE_GAIN
+    double us;
+    if (o->yaw_rate.magic != YAW_RATE_MAGIC) return;
+    if (track) {
+        /* whatever the status, us is finite and within the limits */
+        tavn_onboard_yaw_rate_command(&o->yaw_rate, u_out[2], o->x_est[5], meas, &us);
+        u_out[2] = us;
+    } else {
+        yaw_rate_advance(&o->yaw_rate, u_out[2]);
+    }
+#else
+    (void)o;
+    (void)u_out;
+    (void)track;
+    (void)meas;
+#endif
+}
+
 /* ------------------------------------------------------------------ modes */
 static void transition(tavn_onboard *o, int to, int reason)
 {
@@ -455,6 +573,13 @@ int tavn_onboard_init(tavn_onboard *o)
     if (tavn_observer_init(&o->observer, &tavn_observer_default_params) != TAVN_OBSERVER_OK)
         return TAVN_ERR_ARGUMENT;
     filter_init(&o->filter);
+#ifdef TAVN_ONBOARD_YAW_RATE_GAIN
+    s = tavn_onboard_yaw_rate_init(&o->yaw_rate, TAVN_ONBOARD_YAW_RATE_GAIN,
+                                   TAVN_ONBOARD_YAW_RATE_TAU, TAVN_ONBOARD_YAW_RATE_TAU_CLOSED,
+                                   TAVN_ONBOARD_YAW_RATE_BANDWIDTH, 1.0 / TAVN_ONBOARD_CONTROL_HZ,
+                                   tavn_onboard_u_min[2], tavn_onboard_u_max[2]);
+    if (s) return s;
+#endif
     copy(o->view, tavn_onboard_view, 3);
     body_lever(o->view, o->c);
     o->active = o->ready = o->work = -1;
@@ -867,7 +992,7 @@ int tavn_onboard_references(const tavn_onboard *o, double t, double X[TAVN_TRACK
 
 int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
 {
-    int s, k, st, mode_ok;
+    int s, k, st, mode_ok, meas;
     double X[NT + 1][NX], U[NT][NU], u[NU];
     if (!u_out) return TAVN_ERR_NULL;
     tavn_onboard_safe_command(u_out);
@@ -876,6 +1001,7 @@ int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
     o->stats.ticks += 1;
     if (!tavn_finite(t)) {
         o->stats.mode_ticks[o->mode] += 1;
+        yaw_rate_send(o, u_out, 0, 0);
         return TAVN_ERR_NONFINITE_INPUT;
     }
     if (o->ready >= 0) {               /* the hand-over: a published plan becomes active */
@@ -891,6 +1017,7 @@ int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
     o->ticked = 1;
     if (!o->have_state) {
         o->stats.mode_ticks[o->mode] += 1;
+        yaw_rate_send(o, u_out, 0, 0);
         return TAVN_ONBOARD_NO_STATE;
     }
     if (t - o->t_state > TAVN_ONBOARD_STATE_TIMEOUT + TIME_EPS) {
@@ -902,6 +1029,7 @@ int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
         o->obs_ready = 0;
         o->startup_due = 1;
         o->stats.mode_ticks[o->mode] += 1;
+        yaw_rate_send(o, u_out, 0, 0);
         copy(o->u_last, u_out, NU);
         return TAVN_ONBOARD_STALE_STATE;
     }
@@ -931,6 +1059,7 @@ int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
         s = TAVN_OBSERVER_OK;
     }
     if (s != TAVN_OBSERVER_OK) o->stats.observer_errors += 1;
+    meas = o->state_new;
     o->state_new = 0;
     if (tavn_observer_force(&o->observer, o->f_ext) != TAVN_OBSERVER_OK || !finite_in_range(o->f_ext, 3))
         o->f_ext[0] = o->f_ext[1] = o->f_ext[2] = 0.0;
@@ -967,6 +1096,7 @@ int tavn_onboard_tick(tavn_onboard *o, double t, double u_out[TAVN_NU])
         o->stats.tracker_errors += 1;
         st = st < 0 ? TAVN_ONBOARD_TRACKER_FAILED : st;
     }
+    yaw_rate_send(o, u_out, mode_ok, meas);
     if (tavn_observer_predict(&o->observer, u_out) != TAVN_OBSERVER_OK) o->stats.observer_errors += 1;
     copy(o->u_last, u_out, NU);
     return st;
@@ -1086,6 +1216,15 @@ int tavn_onboard_goal_wind(const tavn_onboard *o, const double P[3], const doubl
     return s;
 }
 
+int tavn_onboard_yaw_rate_get(const tavn_onboard *o, tavn_onboard_yaw_rate *c)
+{
+    int s = valid(o);
+    if (s) return s;
+    if (o->yaw_rate.magic != YAW_RATE_MAGIC) return TAVN_ERR_ARGUMENT;
+    if (c) *c = o->yaw_rate;
+    return TAVN_OK;
+}
+
 int tavn_onboard_image_target(const tavn_onboard *o, double target[3])
 {
     int s = valid(o);
@@ -1108,6 +1247,7 @@ const char *tavn_onboard_status_string(int status)
     case TAVN_ONBOARD_PLAN_FALLBACK: return "onboard: OVS plan failed, PBVS plan accepted";
     case TAVN_ONBOARD_BUSY: return "onboard: a plan is in flight";
     case TAVN_ONBOARD_TRACKER_FAILED: return "onboard: tracker error (safe command)";
+    case TAVN_ONBOARD_YAW_RATE_SATURATED: return "onboard: yaw-rate command clipped to the limits";
     default: return tavn_status_string(status);
     }
 }
@@ -1127,3 +1267,4 @@ const char *tavn_onboard_mode_string(int mode)
 int tavn_onboard_sizeof(void) { return (int)sizeof(tavn_onboard); }
 int tavn_onboard_sizeof_stats(void) { return (int)sizeof(tavn_onboard_stats); }
 int tavn_onboard_sizeof_plan_info(void) { return (int)sizeof(tavn_onboard_plan_info); }
+int tavn_onboard_sizeof_yaw_rate(void) { return (int)sizeof(tavn_onboard_yaw_rate); }

@@ -84,6 +84,7 @@
 #define TAVN_ONBOARD_PLAN_FALLBACK 26     /* plan_step: the OVS plan failed: PBVS plan accepted */
 #define TAVN_ONBOARD_BUSY 27              /* plan_begin while a plan is in flight */
 #define TAVN_ONBOARD_TRACKER_FAILED 28    /* tick: tracker API error: safe command */
+#define TAVN_ONBOARD_YAW_RATE_SATURATED 29 /* yaw_rate_command: the command was clipped to the limits */
 
 /* plan_info.kind */
 #define TAVN_ONBOARD_PLAN_NONE 0
@@ -146,6 +147,27 @@ typedef struct tavn_onboard_plan_info {
     double f_ext[3];          /* the observer's f_ext the goal and the planner used (0: level) */
 } tavn_onboard_plan_info;
 
+/* The yaw-rate response compensator (onboard.yaw_rate): the vehicle's yaw rate answers a
+ * held command u as the identified first order r' = (gain u - r)/tau; the command sent,
+ * u_s = (r_hat + (1 - b)/(1 - a) (u - r_hat))/gain clipped to [u_min, u_max] with
+ * a = exp(-dt/tau), b = exp(-dt/tau_closed), makes the rate follow the tracker's u as
+ * r' = (u - r)/tau_closed (exactly, at the ticks, when the model is right and u_s is not
+ * clipped).  r_hat is the model's rate, driven by the command actually sent; with
+ * bandwidth > 0 a Luenberger observer on (yaw, rate) corrects it from the measured yaw
+ * (both error poles at exp(-bandwidth dt)). */
+typedef struct tavn_onboard_yaw_rate {
+    double gain, tau, tau_closed, bandwidth, dt;   /* parameters */
+    double u_min, u_max;                           /* limits of the sent command (rad/s) */
+    double a, beta, boost, L1, L2;                 /* derived: exp(-dt/tau), tau (1 - a),
+                                                    * (1 - b)/(1 - a), observer gains */
+    double r_hat, psi_hat;                         /* the model's yaw rate and yaw */
+    double u_track, u_sent;                        /* the last command in and out */
+    int have_psi;                                  /* psi_hat set from a measurement */
+    int saturated;                                 /* the last command was clipped */
+    int n_commands, n_saturated;
+    int magic;
+} tavn_onboard_yaw_rate;
+
 /* Counters (tavn_onboard_stats). */
 typedef struct tavn_onboard_stats {
     int ticks;
@@ -192,6 +214,7 @@ typedef struct tavn_onboard {
     int seq;
     int mode, mode_before_safe;
     int startup_due;
+    tavn_onboard_yaw_rate yaw_rate; /* the compensator (used with onboard.yaw_rate) */
     int magic;
 } tavn_onboard;
 
@@ -253,6 +276,26 @@ int tavn_onboard_image_target(const tavn_onboard *o, double target[3]);
 int tavn_onboard_references(const tavn_onboard *o, double t,
                             double X[TAVN_TRACKER_N + 1][TAVN_NX],
                             double U[TAVN_TRACKER_N][TAVN_NU]);
+/* The yaw-rate response compensator, on its own (the core runs one from the config's
+ * onboard.yaw_rate at every tick when configured).  init: TAVN_ERR_NULL, or
+ * TAVN_ERR_ARGUMENT for a parameter that is not finite and in range (gain, tau,
+ * tau_closed, dt in (0, 1e3], bandwidth in [0, 1e4], u_min < 0 < u_max) and c left not
+ * initialised.  command: the command to send for the tracker's u_track; psi_meas the
+ * measured continuous yaw (rad; used with bandwidth > 0 and have_meas = 1); advances the
+ * model by dt with the command sent.  TAVN_ERR_NONFINITE_INPUT / TAVN_ERR_INPUT_RANGE for
+ * a non-finite u_track or psi_meas or one beyond TAVN_INPUT_MAX (a bad u_track: *u_sent =
+ * the model's present rate r_hat/gain, clipped; a bad psi_meas: no correction; the model
+ * is advanced with what is sent), TAVN_ERR_NOT_INITIALIZED, TAVN_ERR_NULL; *u_sent is always finite and
+ * within [u_min, u_max] when u_sent is not NULL.  Status TAVN_ONBOARD_YAW_RATE_SATURATED
+ * (> 0) when the command was clipped. */
+int tavn_onboard_yaw_rate_init(tavn_onboard_yaw_rate *c, double gain, double tau,
+                               double tau_closed, double bandwidth, double dt, double u_min,
+                               double u_max);
+int tavn_onboard_yaw_rate_command(tavn_onboard_yaw_rate *c, double u_track, double psi_meas,
+                                  int have_meas, double *u_sent);
+/* The core's compensator state (TAVN_ERR_ARGUMENT when the config has no onboard.yaw_rate);
+ * any output pointer may be NULL. */
+int tavn_onboard_yaw_rate_get(const tavn_onboard *o, tavn_onboard_yaw_rate *c);
 /* The level safe command (0, 0, 0, TAVN_ONBOARD_SAFE_THRUST) within the limits. */
 void tavn_onboard_safe_command(double u_out[TAVN_NU]);
 const char *tavn_onboard_status_string(int status);
@@ -260,5 +303,6 @@ const char *tavn_onboard_mode_string(int mode);
 int tavn_onboard_sizeof(void);
 int tavn_onboard_sizeof_stats(void);
 int tavn_onboard_sizeof_plan_info(void);
+int tavn_onboard_sizeof_yaw_rate(void);
 
 #endif

@@ -591,6 +591,17 @@ def onboard_structs(nx: int):
     return Stats, PlanInfo
 
 
+class YawRateState(ctypes.Structure):
+    """ctypes mirror of tavn_onboard_yaw_rate (firmware_host/tavn_onboard.h)."""
+    _fields_ = [(n, ctypes.c_double) for n in (
+        "gain", "tau", "tau_closed", "bandwidth", "dt", "u_min", "u_max", "a", "beta", "boost",
+        "L1", "L2", "r_hat", "psi_hat", "u_track", "u_sent")] + [(n, ctypes.c_int) for n in (
+            "have_psi", "saturated", "n_commands", "n_saturated", "magic")]
+
+
+ONBOARD_YAW_RATE_SATURATED = 29
+
+
 def _struct_dict(s) -> dict:
     out = {}
     for name, _ in s._fields_:
@@ -629,7 +640,10 @@ class Onboard:
                "target": [vp, dp, _D, _D, _D, _D], "goal": [vp, _D, _D, dp, dp, _D],
                "references": [vp, dp, _D, _D], "sizeof_stats": [], "sizeof_plan_info": [],
                "equilibrium": [_D, dp, _D, _D, _D, _D],
-               "goal_wind": [vp, _D, _D, dp, dp, _D, _D, _D], "image_target": [vp, _D]}
+               "goal_wind": [vp, _D, _D, dp, dp, _D, _D, _D], "image_target": [vp, _D],
+               "yaw_rate_init": [vp, dp, dp, dp, dp, dp, dp, dp],
+               "yaw_rate_command": [vp, dp, dp, ip, _D], "yaw_rate_get": [vp, vp],
+               "sizeof_yaw_rate": []}
         self._f = {}
         for name, args in sig.items():
             f = getattr(L.lib, f"{p}_onboard_{name}")
@@ -646,6 +660,8 @@ class Onboard:
         if ctypes.sizeof(self.Stats) != self._f["sizeof_stats"]() or \
                 ctypes.sizeof(self.PlanInfo) != self._f["sizeof_plan_info"]():
             raise RuntimeError("ctypes layout of the onboard structs does not match the library")
+        if ctypes.sizeof(YawRateState) != self._f["sizeof_yaw_rate"]():
+            raise RuntimeError("ctypes layout of tavn_onboard_yaw_rate does not match the library")
         self._u = np.zeros(self.nu)
         self._x = np.zeros(self.nx)
         self.init()
@@ -778,6 +794,12 @@ class Onboard:
         st = self._f["image_target"](self._o, _ptr(P))
         return P if st == 0 else None
 
+    def yaw_rate(self):
+        """The core's yaw-rate compensator state (a dict), None without onboard.yaw_rate."""
+        c = YawRateState()
+        st = self._f["yaw_rate_get"](self._o, ctypes.byref(c))
+        return _struct_dict(c) if st == 0 else None
+
     def references(self, t: float):
         """(X (N+1, nx), U (N, nu)): what the tracker would get at time t."""
         X, U = np.empty((self.N + 1, self.nx)), np.empty((self.N, self.nu))
@@ -793,3 +815,31 @@ class Onboard:
     def call_raw(self, name: str, *args) -> int:
         """A raw C call (for tests of the API error paths)."""
         return self._f[name](*args)
+
+
+class YawRateCompensator:
+    """A standalone tavn_onboard_yaw_rate of a built library (its own C struct), for tests
+    and offline use: ``command`` returns (status, u_sent)."""
+
+    def __init__(self, lib, gain, tau, tau_closed, bandwidth=0.0, dt=0.01, u_min=-1.5,
+                 u_max=1.5):
+        self.L = _lib(lib)
+        p = self.L.prefix
+        vp, ip, dp = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        self._init = getattr(self.L.lib, f"{p}_onboard_yaw_rate_init")
+        self._init.argtypes, self._init.restype = [vp] + [dp] * 7, ctypes.c_int
+        self._cmd = getattr(self.L.lib, f"{p}_onboard_yaw_rate_command")
+        self._cmd.argtypes, self._cmd.restype = [vp, dp, dp, ip, _D], ctypes.c_int
+        self.c = YawRateState()
+        self.init_status = self._init(ctypes.byref(self.c), float(gain), float(tau),
+                                      float(tau_closed), float(bandwidth), float(dt),
+                                      float(u_min), float(u_max))
+
+    def command(self, u_track: float, psi_meas: float = 0.0, have_meas: bool = False):
+        u = np.zeros(1)
+        st = self._cmd(ctypes.byref(self.c), float(u_track), float(psi_meas), int(bool(have_meas)),
+                       _ptr(u))
+        return int(st), float(u[0])
+
+    def state(self) -> dict:
+        return _struct_dict(self.c)

@@ -222,7 +222,20 @@ def manifest(cfg: Config, files: list) -> dict:
                     "header": f"{cfg.prefix}_tracker.h"},
         "files": sorted(files),
         **_constraints_manifest(cfg),
+        **_yaw_rate_manifest(cfg),
     }
+
+
+def _yaw_rate_manifest(cfg: Config) -> dict:
+    y = cfg.onboard.yaw_rate
+    if y is None:
+        return {}
+    return {"onboard_yaw_rate": {
+        "gain": y.gain, "tau": y.tau, "tau_closed": y.tau_closed, "bandwidth": y.bandwidth,
+        "method": "the vehicle's yaw rate r' = (gain u - r)/tau inverted: u_sent = (r_hat + "
+                  "(1 - b)/(1 - a)(u - r_hat))/gain clipped to the limits, a = exp(-dt/tau), "
+                  "b = exp(-dt/tau_closed); r_hat the model driven by u_sent (Luenberger "
+                  "correction from the measured yaw at bandwidth > 0)"}}
 
 
 def render(cfg: Config) -> dict:

@@ -254,6 +254,21 @@ class ThrustMapConfig:
 
 
 @dataclass(frozen=True)
+class YawRateConfig:
+    """The vehicle's yaw-rate response to a held ψ̇ command u, r' = (gain·u − r)/tau (fitted
+    by ``tavn-gen identify``), which the controller model (ψ̇ = ψ̇_cmd) leaves out; the
+    onboard core compensates it so that the rate follows the tracker's command with
+    ``tau_closed`` (firmware_host/README.md)."""
+    gain: float = _f(0.0, 10.0, lo_open=True)
+    tau: float = _f(0.0, 10.0, lo_open=True)
+    tau_closed: float = _opt(0.05, lo=0.0, hi=10.0, lo_open=True,
+                             doc="closed-loop time constant of the yaw rate (s)")
+    bandwidth: float = _opt(0.0, lo=0.0, hi=1000.0,
+                            doc="correction of the model's rate from the measured yaw: both "
+                                "observer poles at this rate (rad/s); 0 = the model alone")
+
+
+@dataclass(frozen=True)
 class OnboardConfig:
     """The onboard core (``firmware_host/tavn_onboard``): rates, timeouts, target filter,
     desired view and safe hover; generated into ``<prefix>_onboard_params.h``."""
@@ -292,6 +307,7 @@ class OnboardConfig:
                                 doc="1: the eq. 3 goal at the equilibrium attitude holding the "
                                     "observer's f_ext, and the planner given that f_ext; 0: the "
                                     "paper's level goal, f_ext = 0 in the planner")
+    yaw_rate: typing.Optional[YawRateConfig] = None
 
 
 @dataclass(frozen=True)
@@ -375,6 +391,8 @@ class Config:
                 d.pop(k, None)
         if d["tracker"]["image_weight"] == 0.0:   # the default: the dict (and hash) of before
             d["tracker"].pop("image_weight")
+        if d["onboard"].get("yaw_rate") is None:     # absent: the dict (and hash) of before
+            d["onboard"].pop("yaw_rate", None)
         return d
 
     def hash(self) -> str:
@@ -404,7 +422,7 @@ HOST_ONLY = ("plant", "sensors")
 
 
 _NESTED = {"attitude": AttitudeGains}
-_NESTED_ONBOARD = {"thrust_map": ThrustMapConfig}
+_NESTED_ONBOARD = {"thrust_map": ThrustMapConfig, "yaw_rate": YawRateConfig}
 _TOP = {"model": ModelConfig, "limits": LimitsConfig, "camera": CameraConfig,
         "constraints": ConstraintsConfig,
         "tracker": TrackerConfig, "planner": PlannerConfig, "plant": PlantConfig,
@@ -478,7 +496,9 @@ def _build(cls, data, path):
         sub = (_NESTED.get(f.name) if cls is PlantConfig else _TOP.get(f.name) if cls is Config
                else _NESTED_ONBOARD.get(f.name) if cls is OnboardConfig else None)
         hint = hints[f.name]
-        if sub is not None:
+        if sub is not None and v is None and f.default is None:
+            out[f.name] = None                     # an optional block given as null: absent
+        elif sub is not None:
             out[f.name] = _build(sub, v, p)
         elif hint is str or hint == typing.Optional[str]:
             if v is None and f.default is None:
