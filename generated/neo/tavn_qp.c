@@ -934,6 +934,13 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
  * converged further, so that a weakly active row (multiplier 1e-3) is within ~1e-8 */
 #define IPM_SC_MU 1e-11
 #define IPM_SC_RES 1e-9
+/* Past the mu target the barrier diagonals (~ z^2 / mu: 1e14 and more with the tracker's
+ * input-bound multipliers of ~1e3) can exhaust double precision in the Riccati
+ * recursion: the residual then grows tenfold per iteration until P is indefinite (a
+ * failed pivot).  So once mu is at its target a residual up to IPM_SC_RES_FLOOR is
+ * accepted (the violations are recomputed from the simulated dx; the input box is the
+ * callers' clamp). */
+#define IPM_SC_RES_FLOOR 1e-6
 
 /* The slack and multiplier steps of input a of stage c for the step dd of du from the
  * iterate du = c->d[a] (the linearised s z = σμ and the bound residuals). */
@@ -1169,6 +1176,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
         if (!(mu - mu == 0.0)) { s = TAVN_NONFINITE_RESULT; break; }
         if (qp->nsc == 0 ? mu <= 1e-9 * scale && res <= 1e-9
                          : mu <= IPM_SC_MU * scale && res <= IPM_SC_RES) break;
+        if (qp->nsc > 0 && mu <= IPM_SC_MU * scale && res <= IPM_SC_RES_FLOOR) break;
     }
     ipm_restore(qp, st);
     for (k = 1; k <= N && qp->nsc > 0; ++k) {
