@@ -33,6 +33,7 @@ PLANNER_MAX_ITER = 8
 PLANNER_CUT_SHORT = 9
 PLANNER_STATE_VIOLATION = 11   # converged, a soft state constraint violated beyond its tolerance
 PLANNER_CUT_SHORT_FALLBACK = 10
+TRACKER_STATE_VIOLATION = 12   # the tracker's plan violates a soft state constraint (u0 applied)
 
 _D = ctypes.POINTER(ctypes.c_double)
 _NULL = ctypes.cast(None, _D)
@@ -142,6 +143,13 @@ class Tracker:
     def handle(self):
         """The struct's address (for C harnesses)."""
         return self._t
+
+    def state_violation(self) -> float:
+        """Largest soft state-constraint violation of the plan at nodes 1..N after the
+        last feedback (0 without a ``constraints:`` block; see tavn_tracker.h)."""
+        f = self.L.fn("tracker_state_violation")
+        f.argtypes, f.restype = [ctypes.c_void_p], ctypes.c_double
+        return float(f(self._t))
 
     def init(self):
         self.L.check("init", self._f["init"](self._t))

@@ -14,6 +14,7 @@ const char *tavn_status_string(int status)
     case TAVN_PLANNER_MAX_ITER_REACHED: return "planner: SQP iteration limit reached (PBVS fallback stored)";
     case TAVN_PLANNER_CUT_SHORT: return "planner: cut short by its budget (best feasible iterate stored)";
     case TAVN_PLANNER_STATE_VIOLATION: return "planner: converged, but a soft state constraint is violated beyond its tolerance (solution stored)";
+    case TAVN_TRACKER_STATE_VIOLATION: return "tracker: the plan violates a soft state constraint beyond its tolerance (its first input applied)";
     case TAVN_PLANNER_CUT_SHORT_FALLBACK: return "planner: cut short by its budget before a feasible iterate (PBVS fallback stored)";
     case TAVN_ERR_NULL: return "NULL pointer argument";
     case TAVN_ERR_RANGE: return "stage index out of range";

@@ -16,6 +16,7 @@
 #define TAVN_PLANNER_CUT_SHORT 9  /* planner: budget spent; the best feasible iterate is stored */
 #define TAVN_PLANNER_CUT_SHORT_FALLBACK 10 /* planner: budget spent before a feasible iterate; PBVS stored */
 #define TAVN_PLANNER_STATE_VIOLATION 11 /* planner: converged, a soft state constraint violated beyond its tolerance */
+#define TAVN_TRACKER_STATE_VIOLATION 12 /* tracker: the new plan violates a soft state constraint beyond its tolerance (u0 applied) */
 /* API errors */
 #define TAVN_ERR_NULL (-1)        /* NULL pointer argument */
 #define TAVN_ERR_RANGE (-2)       /* stage index out of range */

@@ -17,6 +17,103 @@
 
 int tavn_tracker_sizeof(void) { return (int)sizeof(tavn_tracker); }
 
+#ifdef TAVN_PLANNER_NSC
+/* Soft state constraints (config constraints:, the planner's rows): row j is state
+ * component sc_index[j] (kind 0) or the speed |(vx, vy, vz)| (kind 1) in [sc_lo, sc_hi]
+ * at nodes 1..N (x_0 is the measured state), exact l1 penalty TAVN_PLANNER_SC_WEIGHT. */
+#define NSC TAVN_PLANNER_NSC
+#define SC_STEP_TOL 1e-9   /* a QP step violating no linearised row by more is their solution */
+static const int sc_kind[NSC] = TAVN_PLANNER_SC_KIND;
+static const int sc_index[NSC] = TAVN_PLANNER_SC_INDEX;
+static const double sc_lo[NSC] = TAVN_PLANNER_SC_LO;
+static const double sc_hi[NSC] = TAVN_PLANNER_SC_HI;
+
+static double sc_value(int j, const double *x)
+{
+    return sc_kind[j] ? sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8]) : x[sc_index[j]];
+}
+
+/* The l1 penalty of the plan's violations at nodes 1..N; their max into *vmax. */
+static double sc_penalty(const tavn_tracker *t, double *vmax)
+{
+    int k, j;
+    double s = 0.0, v;
+    *vmax = 0.0;
+    for (k = 1; k <= N; ++k)
+        for (j = 0; j < NSC; ++j) {
+            double y = sc_value(j, t->x[k]);
+            v = sc_lo[j] > -TAVN_QP_INF && y < sc_lo[j] ? sc_lo[j] - y
+                : (sc_hi[j] < TAVN_QP_INF && y > sc_hi[j] ? y - sc_hi[j] : 0.0);
+            s += v;
+            if (v > *vmax) *vmax = v;
+        }
+    return TAVN_PLANNER_SC_WEIGHT * s;
+}
+
+/* The QP's rows linearised at the plan: a box row bounds dx_i; the speed row is
+ * v̄ᵀdv/|v̄| <= v_max - |v̄| (none while |v̄| ~ 0, where it cannot be active). */
+static void sc_rows(tavn_tracker *t)
+{
+    int k, j, i;
+    for (k = 0; k <= N; ++k) {
+        tavn_qp_sc *c = &t->sc[k];
+        for (j = 0; j < NSC; ++j) {
+            double *row = &c->C[NX * j], y = sc_value(j, t->x[k]);
+            for (i = 0; i < NX; ++i) row[i] = 0.0;
+            c->rho[j] = TAVN_PLANNER_SC_WEIGHT;
+            c->lo[j] = sc_lo[j] > -TAVN_QP_INF ? sc_lo[j] - y : -TAVN_QP_INF;
+            c->hi[j] = sc_hi[j] < TAVN_QP_INF ? sc_hi[j] - y : TAVN_QP_INF;
+            if (sc_kind[j] == 0) {
+                row[sc_index[j]] = 1.0;
+            } else if (y > 1e-9) {
+                for (i = 6; i < 9; ++i) row[i] = t->x[k][i] / y;
+            } else {
+                c->lo[j] = -TAVN_QP_INF;
+                c->hi[j] = TAVN_QP_INF;
+            }
+        }
+    }
+}
+
+/* The l1 penalty of the QP step's linearised rows; *worst: its largest violation. */
+static double sc_step_penalty(const tavn_tracker *t, double *worst)
+{
+    int k, j, i;
+    double s = 0.0;
+    *worst = 0.0;
+    for (k = 1; k <= N; ++k)
+        for (j = 0; j < NSC; ++j) {
+            const tavn_qp_sc *c = &t->sc[k];
+            double y = 0.0, v = 0.0;
+            for (i = 0; i < NX; ++i) y += c->C[NX * j + i] * t->st[k].dx[i];
+            if (c->hi[j] < TAVN_QP_INF && y > c->hi[j]) v = y - c->hi[j];
+            if (c->lo[j] > -TAVN_QP_INF && y < c->lo[j]) v = c->lo[j] - y;
+            s += c->rho[j] * v;
+            if (v > *worst) *worst = v;
+        }
+    return s;
+}
+#endif
+
+/* The QP of the prepared plan from dx0: the forward pass (and active-set iterations) of
+ * the preparation's factorisation; with state rows, when that step violates one, the QP
+ * with the rows (the interior point: its solution replaces the step). */
+static int solve_qp(tavn_tracker *t, const double *dx0)
+{
+    int s = tavn_qp_solve_factored(&t->qp, t->st, dx0);
+#ifdef TAVN_PLANNER_NSC
+    double worst;
+    if ((s == TAVN_OK || s == TAVN_QP_MAX_ITER) && (sc_step_penalty(t, &worst), worst > SC_STEP_TOL)) {
+        int iter = t->qp.iter;
+        tavn_qp_set_state_constraints(&t->qp, t->sc, NSC);
+        s = tavn_qp_solve_factored(&t->qp, t->st, dx0);
+        tavn_qp_set_state_constraints(&t->qp, 0, 0);   /* the next preparation: no rows */
+        t->qp.iter += iter;
+    }
+#endif
+    return s;
+}
+
 /* 1 when every v[i] is finite: v * 0 is 0 for finite v, NaN for inf and NaN (independent
  * accumulators, no early exit: cheap for the model's outputs) */
 static int finite_block(const double *v, int n)
@@ -212,6 +309,9 @@ int tavn_tracker_preparation(tavn_tracker *t)
 {
     int s = valid(t), k, i;
     double xn[NX], f = 0.0, cl1 = 0.0;
+#ifdef TAVN_PLANNER_NSC
+    double vmax;
+#endif
     if (s) return s;
     t->prepared = 0;
     for (k = 0; k <= N; ++k) {
@@ -245,6 +345,11 @@ int tavn_tracker_preparation(tavn_tracker *t)
     }
     t->f_cur = 0.5 * f;
     t->c_cur = cl1;
+#ifdef TAVN_PLANNER_NSC
+    sc_rows(t);
+    t->p_cur = sc_penalty(t, &vmax);
+    t->f_cur += t->p_cur;   /* the merit's objective: the cost and the l1 penalty */
+#endif
     s = tavn_qp_factor(&t->qp, t->st);
     if (s) return s;
     t->prepared = 1;
@@ -316,6 +421,13 @@ static void remember_step(tavn_tracker *t, const double *x0, int repeated)
                 d += t->st[k].r[i] * t->st[k].du[i];
             }
     }
+#ifdef TAVN_PLANNER_NSC
+    {
+        /* the l1 penalty's directional derivative (bound): linearised minus current */
+        double worst;
+        d += sc_step_penalty(t, &worst) - t->p_cur;
+    }
+#endif
     for (i = 0; i < NX; ++i) t->x0l[i] = x0[i];
     t->phi_l = t->f_cur + t->mu * t->c_cur;
     t->dphi_l = d - t->mu * t->c_cur;
@@ -362,7 +474,7 @@ int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
         if (m != 0.0)
             for (k = 0; k <= N; ++k) t->x[k][5] += m * TWO_PI;
         for (i = 0; i < NX; ++i) dx0[i] = x0[i] - t->x[0][i];
-        s = tavn_qp_solve_factored(&t->qp, t->st, dx0);
+        s = solve_qp(t, dx0);
     }
     t->prepared = 0;
     t->ls_ok = 0;
@@ -382,8 +494,15 @@ int tavn_tracker_feedback(tavn_tracker *t, const double *x0, double *u0)
         }
         for (i = 0; i < NX; ++i) t->x[0][i] = x0[i];
         for (i = 0; i < NU; ++i) u0[i] = t->u[0][i];
+#ifdef TAVN_PLANNER_NSC
+        sc_penalty(t, &t->violation);
+        if (t->violation > TAVN_PLANNER_SC_TOL) s = TAVN_TRACKER_STATE_VIOLATION;
+#endif
     } else {
         reset_plan(t, x0);
+#ifdef TAVN_PLANNER_NSC
+        sc_penalty(t, &t->violation);
+#endif
     }
     return (t->status = s);
 }
@@ -449,4 +568,9 @@ int tavn_tracker_set_target(tavn_tracker *t, const double *target)
 int tavn_tracker_backtracks(const tavn_tracker *t)
 {
     return valid(t) ? 0 : t->backtracks;
+}
+
+double tavn_tracker_state_violation(const tavn_tracker *t)
+{
+    return valid(t) ? -1.0 : t->violation;
 }

@@ -17,6 +17,17 @@
  * iterate comes with the next preparation (which the tick needs anyway); only when the
  * full step did not decrease it is the step halved (one more preparation per halving).
  * A normal tick (x0 changed) skips the test and keeps its cost.
+ *
+ * Soft state constraints (config constraints:, the planner's rows TAVN_PLANNER_SC_* at
+ * nodes 1..N, exact l1 penalty TAVN_PLANNER_SC_WEIGHT): the feedback first solves the QP
+ * without them (the forward pass from the preparation's factorisation); only when that
+ * step violates a linearised row does it solve the QP again with the rows, by the QP's
+ * interior point (one Riccati factorisation per iteration, fallback 4 in qp_info).  A
+ * step that violates no row is the constrained QP's solution too, so a tick away from
+ * the bounds costs what it cost before.  The merit of repeated steps includes the l1
+ * penalty.  A new plan that violates a row by more than TAVN_PLANNER_SC_TOL returns
+ * TAVN_TRACKER_STATE_VIOLATION (u0 is the plan's first input, applied as on success);
+ * tavn_tracker_state_violation gives the largest violation.
  * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
  * non-zero status u0 is finite, inside the bounds and safe: the first input of the
  * current (shifted previous) plan, which a failed solve leaves in place, else level
@@ -54,6 +65,12 @@ typedef struct tavn_tracker {
     double f_cur, c_cur;                     /* cost and l1 defects at the prepared plan */
     int ls_ok;                               /* xl, sx belong to this problem */
     int backtracks;                          /* step halvings in the last feedback */
+    /* soft state constraints (absent without a constraints: block) */
+    double violation;                        /* largest row violation of the plan, nodes 1..N */
+#ifdef TAVN_PLANNER_NSC
+    tavn_qp_sc sc[TAVN_TRACKER_N + 1];       /* the rows linearised at the prepared plan */
+    double p_cur;                            /* their l1 penalty at the prepared plan */
+#endif
 } tavn_tracker;
 
 int tavn_tracker_init(tavn_tracker *t);
@@ -74,5 +91,8 @@ int tavn_tracker_sizeof(void);
 int tavn_tracker_set_target(tavn_tracker *t, const double *target);
 /* Step halvings of the merit line search in the last feedback (0 on a normal tick). */
 int tavn_tracker_backtracks(const tavn_tracker *t);
+/* Largest soft state-constraint violation (m, m/s, rad) of the current plan at nodes
+ * 1..N, from the last feedback (0 without a constraints: block); -1 on a bad struct. */
+double tavn_tracker_state_violation(const tavn_tracker *t);
 
 #endif
