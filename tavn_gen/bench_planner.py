@@ -18,6 +18,10 @@ off-axis goal view, a start 4-12 m behind it, 1.5-3.5 m/s on average; with
 ``--generator field`` :func:`field_problem`: starts from any side, the target possibly
 behind the camera) solved cold by C and by IPOPT, and counts how often both converge to the same objective (0.1 %), C alone
 fails, or C finds the lower of two different local minima.
+
+``--constraints 'z_min=8,z_max=15'`` benches the planner with those soft state
+constraints (replacing the config's ``constraints:`` block; IPOPT solves the same NLP
+with slacks); the QP iterations printed are then the interior point's.
 """
 from __future__ import annotations
 
@@ -31,7 +35,7 @@ import numpy as np
 from . import codegen
 from .binding import Planner
 from .camera import Camera
-from .config import load_config
+from .config import ConfigError, from_dict, load_config, read_yaml
 from .goal import goal_pose, goal_state
 from .initial_guess import minimum_jerk
 from .pbvs import interpolate
@@ -49,6 +53,35 @@ def _progress(msg: str):
 def _stats(v):
     v = np.asarray(v, float)
     return float(np.median(v)), float(np.percentile(v, 95)), float(v.max())
+
+
+def parse_constraints(spec: str) -> dict:
+    """``'z_min=8,z_max=15'`` -> ``{"z_min": 8.0, "z_max": 15.0}`` (``--constraints``); the
+    keys and ranges are checked by the config's ``constraints:`` block."""
+    out = {}
+    for item in str(spec).split(","):
+        key, eq, value = item.strip().partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ConfigError(f"--constraints: {item.strip()!r} is not KEY=VALUE (e.g. "
+                              f"'z_min=8,z_max=15')")
+        if key in out:
+            raise ConfigError(f"--constraints: {key} given twice")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise ConfigError(f"--constraints: {key} = {value.strip()!r} is not a number") from None
+    return out
+
+
+def bench_config(config, constraints=None):
+    """The bench's config: ``config`` (file or built-in name) with its ``constraints:``
+    block replaced by the parsed ``--constraints`` spec when one is given."""
+    if constraints is None:
+        return load_config(config)
+    data, source = read_yaml("neo" if config is None else config, "tavn_gen.configs", "config")
+    data = dict(data, constraints=parse_constraints(constraints))
+    return from_dict(data, f"{source} + --constraints {constraints}")
 
 
 def random_problem(cfg, rng):
@@ -161,7 +194,7 @@ def _robustness(cfg, pl, n: int, generator: str = "bench"):
 
 
 def run(args) -> int:
-    cfg = load_config(args.config)
+    cfg = bench_config(args.config, getattr(args, "constraints", None))
     if args.N is not None and args.N != cfg.planner.N:
         cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, N=int(args.N)))
     per_tf = max(1, -(-int(getattr(args, "solves", 52) or 52) // len(T_F)))
@@ -171,6 +204,7 @@ def run(args) -> int:
     names = ("cold", "warm", "ipopt", "ipopt_pbvs")
     rec = {k: [] for k in names}
     it = {k: [] for k in names}
+    qpit = {k: [] for k in ("cold", "warm")}
     fails = {k: 0 for k in names}
     rel = []
     with tempfile.TemporaryDirectory() as d:
@@ -199,6 +233,7 @@ def run(args) -> int:
                 for name, t, sol in (("cold", t_cold, s), ("warm", t_warm, s2)):
                     rec[name].append(t)
                     it[name].append(sol.iterations)
+                    qpit[name].append(sol.qp_iterations)
                     fails[name] += not sol.success
                 for name, start in (("ipopt", "cold"), ("ipopt_pbvs", "pbvs")):
                     runs = [_ipopt(nlp, cfg, sc.x0, xg, P, t_f, start) for _ in range(repeat)]
@@ -215,14 +250,28 @@ def run(args) -> int:
           f"{n} problems (paper-sim, noisy goals, t_f in {list(T_F)} s)")
     print("C timed with perf_counter_ns around the ctypes call; IPOPT: PlannerNLP.solve alone"
           + (f"; each the fastest of {repeat} runs" if repeat > 1 else ""))
-    print(f"{'':30s}{'median ms':>11s}{'p95 ms':>9s}{'max ms':>9s}{'iter med':>10s}"
+    if cfg.constraints is not None:
+        rows = ", ".join(f"{lo if lo is not None else '-inf'} <= {name} <= "
+                         f"{hi if hi is not None else 'inf'}"
+                         for name, _, lo, hi in cfg.constraints.rows())
+        print(f"soft state constraints: {rows} (weight {cfg.constraints.weight:g}); "
+              f"IPOPT on the same NLP with slacks")
+    print(f"{'':30s}{'median ms':>11s}{'p95 ms':>9s}{'p99 ms':>9s}{'max ms':>9s}{'iter med':>10s}"
           f"{'iter max':>10s}{'failed':>8s}")
     for name, label in (("cold", "C planner, cold"), ("warm", "C planner, warm"),
                         ("ipopt", "IPOPT (MUMPS), same start"),
                         ("ipopt_pbvs", "IPOPT (MUMPS), PBVS start")):
         m, p95, mx = _stats(rec[name])
-        print(f"{label:30s}{m:11.2f}{p95:9.2f}{mx:9.2f}{np.median(it[name]):10.0f}"
+        p99 = float(np.percentile(rec[name], 99))
+        print(f"{label:30s}{m:11.2f}{p95:9.2f}{p99:9.2f}{mx:9.2f}{np.median(it[name]):10.0f}"
               f"{max(it[name]):10d}{fails[name]:8d}")
+    # QP iterations: active-set changes, or with state rows the interior point's iterations
+    for name in ("cold", "warm"):
+        per = np.asarray(qpit[name], float) / np.maximum(1, np.asarray(it[name], float))
+        print(f"C {name}: QP iterations per solve median {np.median(qpit[name]):.0f}, max "
+              f"{max(qpit[name])}; per SQP iteration median {np.median(per):.1f}, max {per.max():.1f}"
+              + (" (interior-point iterations: the QP has state rows)"
+                 if cfg.constraints is not None else ""))
     best = np.minimum(rec["ipopt"], rec["ipopt_pbvs"])
     ip = float(np.median(best))
     print(f"ratio IPOPT / C (medians; IPOPT: the faster start per problem, median {ip:.2f} ms): "

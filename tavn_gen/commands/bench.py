@@ -26,6 +26,10 @@ def add_arguments(p):
     p.add_argument("--generator", choices=("bench", "field"), default="bench",
                    help="planner --random: problems like the bench's (bench) or from any "
                         "side, target possibly behind the camera at the start (field)")
+    p.add_argument("--constraints", default=None, metavar="SPEC",
+                   help="planner: soft state constraints for the bench, e.g. "
+                        "'z_min=8,z_max=15' (keys of the config's constraints: block; they "
+                        "replace the config's own)")
 
 
 def run(args) -> int:
@@ -45,6 +49,8 @@ def run(args) -> int:
         if args.target != "tracker":
             raise ConfigError("--long: only for 'bench tracker'")
         args.steps = max(args.steps, 100_000)
+    if getattr(args, "constraints", None) is not None and args.target != "planner":
+        raise ConfigError("--constraints: only for 'bench planner'")
     w = getattr(args, "image_weight", None)
     if w is not None and not (0.0 < w <= 1e6):
         raise ConfigError(f"--image-weight = {w}: allowed (0, 1000000]")
