@@ -1,6 +1,7 @@
 """Experiment flights on a two-worker Dask LocalCluster (processes, loopback only): the same
-flights as a local run, a task that raises once is retried, a worker that dies mid-flight
-is replaced and its flight rescheduled, a flight that always fails is reported alone."""
+flights as a local run, a task that raises once is retried, a worker that dies as a flight
+starts or in the middle of one is replaced and that flight rescheduled (never lost, never
+counted twice), a flight that always fails is reported alone."""
 import os
 import sys
 from pathlib import Path
@@ -115,6 +116,32 @@ def die_once(marker_dir):
     return fly_one
 
 
+def die_mid_flight(marker_dir, at_tick=100):
+    """A flight function that records every attempt of every flight, and whose worker
+    process dies inside the first attempt of (ovs, seed 0), at the onboard core's
+    ``at_tick``-th control tick (1 s into the 2.5 s flight)."""
+    def fly_one(method, t_f, seed, keep_series, replan_hz=0.0):
+        from tavn_gen import experiment, flight
+        d = Path(marker_dir)
+        with open(d / f"attempts-{method}-{seed}", "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+        marker = d / f"{method}-{seed}"
+        if (method, seed) == ("ovs", 0) and not marker.exists():
+            marker.write_text(str(os.getpid()))
+            onb = flight.onboard_for(experiment._W["cfg"], tracker=experiment._W["tracker"])
+            tick, ticks = onb.tick, [0]
+
+            def dying_tick(t):
+                ticks[0] += 1
+                if ticks[0] == at_tick:
+                    (d / "died-at").write_text(f"{ticks[0]} {t!r}")
+                    os._exit(1)
+                return tick(t)
+            onb.tick = dying_tick            # this process ends inside the flight
+        return _fly_one(method, t_f, seed, keep_series, replan_hz)
+    return fly_one
+
+
 def always_fails(method, t_f, seed, keep_series, replan_hz=0.0):
     if (method, seed) == ("ovs", 1):
         raise RuntimeError("injected permanent failure")
@@ -137,6 +164,31 @@ def test_worker_death_is_rescheduled(cfg, neo_build, hop, client, local, tmp_pat
     client.wait_for_workers(2, timeout=60)
     assert dead not in set(client.run(os.getpid).values())
     _check_against_local(flights, local)
+
+
+def test_worker_dying_mid_flight_has_it_rescheduled_once(cfg, neo_build, hop, client, local,
+                                                         tmp_path):
+    """The worker dies at tick 100 of a flight (no retries allowed for raised errors): the
+    scheduler reruns that flight on a live worker; every flight comes back exactly once,
+    equal to the local run, and the dead flight's rerun is the only extra attempt that
+    did not come from the lost worker."""
+    pids = set(client.run(os.getpid).values())
+    flights, _ = cluster.run_experiment_tasks(client, cfg, hop, neo_build, _tasks(hop),
+                                              retries=0, fly_one=die_mid_flight(tmp_path))
+    dead = int((tmp_path / "ovs-0").read_text())
+    assert dead in pids
+    n, t = (tmp_path / "died-at").read_text().split()
+    assert int(n) == 100 and float(t) == pytest.approx(0.99)     # mid-flight: t = 99 dt
+    attempts = {(m, s): (tmp_path / f"attempts-{m}-{s}").read_text().split()
+                for m, s in ALL}
+    assert attempts[("ovs", 0)][0] == str(dead) and len(attempts[("ovs", 0)]) == 2
+    assert attempts[("ovs", 0)][1] != str(dead)                  # rerun elsewhere
+    for key, pid_list in attempts.items():
+        # a flight is rerun only if the worker that held it died (its result lost)
+        assert len(pid_list) == 1 or pid_list[0] == str(dead), (key, pid_list)
+    _check_against_local(flights, local)                         # each once, unchanged
+    client.wait_for_workers(2, timeout=60)
+    assert dead not in set(client.run(os.getpid).values())
 
 
 def test_permanent_failure_is_reported_per_flight(cfg, neo_build, hop, client, local):
