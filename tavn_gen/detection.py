@@ -71,6 +71,21 @@ def camera_detect(cfg: Config, scenario, t: float, x_true, x_est, rng: np.random
     return P, facing, camera_std(float(np.linalg.norm(det.p_T_C)))
 
 
+def replan_detection(cfg: Config, scenario, t: float, x_true, x_est, target_now,
+                     rng: np.random.Generator):
+    """The host camera at a re-plan time t: ``(found, status)``, ``found`` the detection
+    (target, facing, std) or None, ``status`` "detected", "not visible" (the tag not in
+    the image from the true state; no draw) or "not detected" (the rendered camera found
+    no tag).  Shared by the in-process and the runner flight, draw for draw."""
+    from .metrics import target_pixels
+    _, _, vis = target_pixels(cfg, np.asarray(x_true)[None, :], target_now)
+    if not vis[0]:
+        return None, "not visible"
+    found = (camera_detect(cfg, scenario, t, x_true, x_est, rng) if scenario.detector == "camera"
+             else (*detect(cfg, scenario, t, rng), detection_std(cfg, scenario)))
+    return found, "not detected" if found is None else "detected"
+
+
 def camera_frame_detection(camera: Camera, x, P_world, facing_yaw: float):
     """(p_T_C (3), q_C_T (4, w x y z)): the tag centre ``P_world`` facing ``facing_yaw``
     as a camera on a vehicle in state ``x`` detects it, in the OpenCV marker frame (z out

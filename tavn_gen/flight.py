@@ -60,8 +60,8 @@ from .flightlog import FlightLog
 from .metrics import compute_metrics, target_pixels
 from .observer import CObserver, observer_params
 from .rotations import wrap_angle
-from .detection import (camera_detect, camera_frame_detection, detect, detected_target,
-                        detection_std)
+from .detection import (camera_detect, camera_frame_detection, detected_target, detection_std,
+                        replan_detection)
 from .trajectory import Trajectory
 
 METHODS = ("ovs", "pbvs")
@@ -450,21 +450,12 @@ def fly(cfg: Config, scenario, method: str, t_f: float, seed: int = 0, lib=None,
                 give_detection(t, y, det0)
                 target_det = onb.target(0.0)[0]
             elif t >= next_det - 1e-9:
+                found, status = replan_detection(cfg, scenario, t, xt, y, P_now, rng_replan)
                 rec = {"t": t, "detected": False, "solved": False, "accepted": False,
-                       "status": "not visible"}
-                _, _, vis = target_pixels(cfg, xt[None, :], P_now)
-                found = None
-                if vis[0]:
-                    found = (camera_detect(cfg, scenario, t, xt, y, rng_replan)
-                             if scenario.detector == "camera"
-                             else (*detect(cfg, scenario, t, rng_replan),
-                                   detection_std(cfg, scenario)))
-                    if found is None:
-                        rec["status"] = "not detected"
+                       "status": status}
                 if found is not None:
                     give_detection(t, y, found)
-                    rec.update(detected=True, target_detected=np.asarray(found[0]).tolist(),
-                               status="detected")
+                    rec.update(detected=True, target_detected=np.asarray(found[0]).tolist())
                 replans.append(rec)
                 n_det += 1
                 next_det = n_det / replan_hz

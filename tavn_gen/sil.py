@@ -419,10 +419,10 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
     ``lockstep=False`` flies in real time (the runner on its own clock).  ``prefix``: a
     command the runner is started under (an emulator for a cross-built runner);
     ``runner_args``: more tavn_runner options (e.g. ``["--rt"]``)."""
-    from .detection import camera_detect, camera_frame_detection, detect, detection_std
+    from .detection import camera_frame_detection, detection_std, replan_detection
     from .flight import FlightError, FlightResult, METHODS, check_replan_hz, flight_world
     from .goal import goal_pose, goal_state
-    from .metrics import compute_metrics, target_pixels
+    from .metrics import compute_metrics
     from .rotations import wrap_angle
     if method not in METHODS:
         raise FlightError(f"method = {method!r}: allowed {', '.join(METHODS)}")
@@ -465,18 +465,11 @@ def fly_process(cfg: Config, scenario, method: str, t_f: float, seed: int = 0,
                 if k == 0:
                     found = det0
                 elif t >= next_det - 1e-9:
-                    rec = {"t": t, "detected": False, "status": "not visible"}
-                    _, _, vis = target_pixels(cfg, xt[None, :], P_now)
-                    if vis[0]:
-                        found = (camera_detect(cfg, scenario, t, xt, y, rng_replan)
-                                 if scenario.detector == "camera"
-                                 else (*detect(cfg, scenario, t, rng_replan),
-                                       detection_std(cfg, scenario)))
-                        if found is None:
-                            rec["status"] = "not detected"
+                    found, status = replan_detection(cfg, scenario, t, xt, y, P_now,
+                                                     rng_replan)
+                    rec = {"t": t, "detected": False, "status": status}
                     if found is not None:
-                        rec.update(detected=True, status="detected",
-                                   target_detected=np.asarray(found[0]).tolist())
+                        rec.update(detected=True, target_detected=np.asarray(found[0]).tolist())
                     replans.append(rec)
                     n_det += 1
                     next_det = n_det / replan_hz
