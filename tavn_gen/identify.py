@@ -131,6 +131,13 @@ class Identification:
     pitch: AttitudeFit
     drag: DragFit
     notes: tuple = ()
+    yaw: "YawRateFit | None" = None   # the yaw-rate response (onboard.yaw_rate), not the model
+
+    def yaw_rate_values(self) -> dict | None:
+        """The identified ``onboard.yaw_rate`` gain and tau (None: not flown)."""
+        if self.yaw is None:
+            return None
+        return {"gain": self.yaw.gain, "tau": self.yaw.lag}
 
     def model_values(self) -> dict:
         """The identified ``model:`` values (g is not identified)."""
@@ -159,6 +166,12 @@ class Identification:
                 f"induced velocity deficit explained (velocity R² {d.r2_velocity:.5f})."
                 "\ns.e.: Gauss-Newton standard error for white residuals (a noise figure; "
                 "on the plant the residual is model mismatch, not noise).")
+        if self.yaw is not None:
+            y = self.yaw
+            out += (f"\nyaw rate (onboard.yaw_rate, the compensator; not in the model): "
+                    f"gain {y.gain:.4f} (s.e. {y.gain_se:.1e}), tau {y.lag:.4f} s (s.e. "
+                    f"{y.lag_se:.1e}), R² {y.r2:.5f}, RMS {math.degrees(y.rms):.3f} deg of yaw; "
+                    f"the model's ψ̇ = ψ̇_cmd explains R² {y.r2_model:.4f}.")
         for n in self.notes:
             out += "\n" + n
         return out
@@ -291,9 +304,10 @@ def fit_drag(experiments, g: float, h: float) -> DragFit:
 
 
 # ------------------------------------------------------------------ experiments
-def _fly(plant, cfg, sensors, roll_cmd, pitch_cmd, ticks, h, x0):
-    """Fly ``ticks`` control ticks holding the attitude commands (arrays per tick) with
-    the altitude hold; returns measured states (ticks+1, 9) and the thrusts (ticks,)."""
+def _fly(plant, cfg, sensors, roll_cmd, pitch_cmd, ticks, h, x0, yaw_rate_cmd=None):
+    """Fly ``ticks`` control ticks holding the attitude commands (arrays per tick; the
+    yaw-rate command 0 unless given) with the altitude hold; returns measured states
+    (ticks+1, 9) and the thrusts (ticks,)."""
     g = cfg.model.g
     plant.reset(x0)
     meas = (lambda x: x) if sensors is None else sensors.measure
@@ -305,7 +319,8 @@ def _fly(plant, cfg, sensors, roll_cmd, pitch_cmd, ticks, h, x0):
         x = X[j]
         tilt = math.cos(x[3]) * math.cos(x[4])
         T[j] = (g + KZ * (z0 - x[2]) - KVZ * x[8]) / max(tilt, 0.5)
-        plant.step([roll_cmd[j], pitch_cmd[j], 0.0, T[j]], h)
+        plant.step([roll_cmd[j], pitch_cmd[j],
+                    0.0 if yaw_rate_cmd is None else yaw_rate_cmd[j], T[j]], h)
         X[j + 1] = meas(plant.state())
         if not np.all(np.isfinite(X[j + 1])):
             raise IdentificationError("experiment diverged (non-finite state)")
@@ -341,7 +356,23 @@ def drag_experiments(plant, cfg, flights, duration: float, h: float, sensors=Non
     return out
 
 
+def yaw_rate_experiments(plant, cfg, rates, hold: float, release: float, h: float,
+                         sensors=None, lead: float = 0.5):
+    """Yaw-rate command steps from hover: ``lead`` s at 0, ``hold`` s at each rate (rad/s),
+    ``release`` s at 0; returns [(u, ψ unwrapped)] for :func:`fit_yaw_rate` (the window
+    starts at rest, u[0] = 0, as the fit assumes a steady start)."""
+    n_lead, n_hold, n_rel = (int(round(v / h)) for v in (lead, hold, release))
+    out = []
+    for rate in rates:
+        u = np.concatenate([np.zeros(n_lead), np.full(n_hold, float(rate)), np.zeros(n_rel)])
+        zero = np.zeros_like(u)
+        X, _ = _fly(plant, cfg, sensors, zero, zero, len(u), h, [0.0] * 9, yaw_rate_cmd=u)
+        out.append((u, np.unwrap(X[:, 5])))
+    return out
+
+
 DEFAULT_STEPS_DEG = (5.0, 10.0, 15.0, -5.0, -10.0, -15.0)
+DEFAULT_YAW_RATES = (0.3, 0.6, -0.3, -0.6)   # rad/s
 DEFAULT_DRAG_FLIGHTS = (("pitch", 10.0), ("pitch", -10.0), ("roll", 10.0), ("roll", -10.0))
 
 
@@ -349,7 +380,8 @@ def identify(cfg: Config, plant=None, sensors: Sensors | None = None, *,
              step_angles_deg=DEFAULT_STEPS_DEG, step_hold: float = 2.0,
              step_release: float = 1.5, drag_flights=DEFAULT_DRAG_FLIGHTS,
              drag_duration: float = 6.0, control_dt: float = 0.01,
-             progress=None) -> Identification:
+             progress=None, yaw_rates=DEFAULT_YAW_RATES, yaw_hold: float = 3.0,
+             yaw_release: float = 2.0) -> Identification:
     """Fly the experiments on ``plant`` (default: a new :class:`Plant`) and fit.
 
     ``sensors``: measurements come through it (default: the true state).
@@ -377,13 +409,24 @@ def identify(cfg: Config, plant=None, sensors: Sensors | None = None, *,
     say(f"identify: {len(drag_flights)} constant-attitude drag flights ({drag_duration:g} s each)")
     dexps = drag_experiments(plant, cfg, drag_flights, drag_duration, control_dt, sensors)
     drag = fit_drag(dexps, cfg.model.g, control_dt)
+    yaw = None
+    if yaw_rates:
+        for a in yaw_rates:
+            if not (math.isfinite(a) and 0 < abs(a) <= 3.0):
+                raise ValueError(f"yaw_rates: each step must be within 0 < |r| <= 3 rad/s, got {a!r}")
+        say(f"identify: {len(yaw_rates)} yaw-rate steps ({yaw_hold:g} s hold + "
+            f"{yaw_release:g} s release each)")
+        yexps = yaw_rate_experiments(plant, cfg, yaw_rates, yaw_hold, yaw_release, control_dt,
+                                     sensors)
+        yaw = fit_yaw_rate(yexps, control_dt)
     notes = []
     if isinstance(plant, Plant):
         pc = cfg.plant
         kd_hover = pc.rotor_drag / (pc.k_f * plant.hover_speed)
         notes.append(f"Plant check: at hover the rotor drag is T·K_D·v with K_D = c_d/(k_f·Ω_h) "
                      f"= {kd_hover:.5f} 1/m (it scales as 1/√T away from hover).")
-    return Identification(roll=fits["roll"], pitch=fits["pitch"], drag=drag, notes=tuple(notes))
+    return Identification(roll=fits["roll"], pitch=fits["pitch"], drag=drag, notes=tuple(notes),
+                          yaw=yaw)
 
 
 # ------------------------------------------------------------------ YAML edit
@@ -427,6 +470,45 @@ def replace_model_block(text: str, values: dict) -> str:
     if new.get("model") != want or {k: v for k, v in new.items() if k != "model"} != \
             {k: v for k, v in old.items() if k != "model"}:
         raise IdentificationError("config text: editing the model block changed something else")
+    return out
+
+
+def replace_yaw_rate_block(text: str, values: dict) -> str | None:
+    """``text`` with ``gain`` and ``tau`` of the block-style ``onboard: yaw_rate:`` mapping
+    set to ``values`` (every other byte kept); None when the config has no such block."""
+    import yaml
+    lines = text.splitlines(keepends=True)
+    top = next((i for i, ln in enumerate(lines) if re.match(r"onboard:\s*(#.*)?$", ln.rstrip("\r\n"))),
+               None)
+    if top is None:
+        return None
+    i = top + 1
+    start = None
+    while i < len(lines) and (lines[i].strip() == "" or lines[i][0] in " \t#"):
+        m = re.match(r"(\s+)yaw_rate:\s*(#.*)?$", lines[i].rstrip("\r\n"))
+        if m:
+            start, indent = i, len(m.group(1))
+            break
+        i += 1
+    if start is None:
+        return None
+    todo = {k: float(values[k]) for k in ("gain", "tau")}
+    j = start + 1
+    while j < len(lines) and (lines[j].strip() == "" or lines[j].lstrip().startswith("#")
+                              or len(lines[j]) - len(lines[j].lstrip()) > indent):
+        m = re.match(r"(\s+)([A-Za-z_]\w*)(\s*:\s*)([^#\s][^#]*?)(\s*(#.*)?)(\r?\n)?$", lines[j])
+        if m and m.group(2) in todo:
+            lines[j] = (m.group(1) + m.group(2) + m.group(3) + _yaml_float(todo.pop(m.group(2)))
+                        + (m.group(5) or "") + (m.group(7) or ""))
+        j += 1
+    if todo:
+        return None
+    out = "".join(lines)
+    old, new = yaml.safe_load(text), yaml.safe_load(out)
+    want = dict(old["onboard"]["yaw_rate"], **{k: float(_yaml_float(float(values[k])))
+                                                 for k in ("gain", "tau")})
+    if new["onboard"]["yaw_rate"] != want:
+        raise IdentificationError("config text: editing onboard.yaw_rate changed something else")
     return out
 
 

@@ -9,7 +9,8 @@ import yaml
 from tavn_gen.cli import main
 from tavn_gen.config import default_dict, from_dict
 from tavn_gen.identify import (ModelPlant, first_order_response, identify,
-                               replace_model_block, simulate_velocity, with_model)
+                               replace_model_block, replace_yaw_rate_block, simulate_velocity,
+                               with_model)
 from tavn_gen.plant import Plant, Sensors
 
 TRUE = dict(tau_roll=0.2, k_roll=0.9, tau_pitch=0.3, k_pitch=0.85, drag_kd=0.03)
@@ -102,6 +103,31 @@ def test_identify_real_plant(cfg):
     assert r.drag.kd == pytest.approx(kd_hover, rel=0.015)
 
 
+def test_yaw_rate_response_identified(cfg, model_cfg):
+    """The yaw-rate steps: on the controller model itself (ψ̇ = ψ̇_cmd) gain 1 and no lag; on
+    the plant the first order of its yaw loop, ṙ = kp(r_ref − r) − d·r with the rotor-drag
+    damping d = Σ Ω_h c_d ρ_i² / J_z (every hub at ρ_i, hover speed Ω_h): gain kp/(kp + d)
+    within 1 %, lag 1/(kp + d) plus the motor lag within 1 %."""
+    r = identify(cfg, plant=ModelPlant(model_cfg), **QUICK, yaw_rates=(0.3, -0.6))
+    # (the fit bounds the lag below by 1 ms: at that bound the gain absorbs ~2e-4)
+    assert r.yaw.gain == pytest.approx(1.0, abs=5e-4) and r.yaw.lag < 2e-3
+    r = identify(cfg, **QUICK)
+    pc, plant = cfg.plant, Plant(cfg)
+    rho2 = cfg.plant.arm_length ** 2
+    d = len(pc.rotor_angles_deg) * plant.hover_speed * pc.rotor_drag * rho2 / pc.inertia[2]
+    kp = pc.attitude.kp_yaw_rate
+    assert r.yaw.gain == pytest.approx(kp / (kp + d), rel=0.01)
+    assert r.yaw.lag == pytest.approx(1.0 / (kp + d) + pc.motor_tau, rel=0.01)
+    assert r.yaw.r2 > 0.9999
+    v = r.yaw_rate_values()
+    assert v == {"gain": r.yaw.gain, "tau": r.yaw.lag}
+    # the shipped config's compensator holds these values (4 digits)
+    assert cfg.onboard.yaw_rate.gain == pytest.approx(v["gain"], rel=1e-3)
+    assert cfg.onboard.yaw_rate.tau == pytest.approx(v["tau"], rel=1e-3)
+    with pytest.raises(ValueError, match="yaw_rates"):
+        identify(cfg, **QUICK, yaw_rates=(5.0,))
+
+
 def test_replace_model_block_keeps_everything_else():
     text = ("# head comment\nname: neo  # inline\n\n# model comment\nmodel:\n"
             "  tau_roll: 0.257   # kept\n  k_roll: 0.75\n  tau_pitch: 0.259\n"
@@ -116,6 +142,17 @@ def test_replace_model_block_keeps_everything_else():
         replace_model_block("name: x\n", dict(tau_roll=1.0))
 
 
+def test_replace_yaw_rate_block_keeps_everything_else():
+    text = ("model:\n  tau_roll: 0.3\nonboard:\n  state_timeout: 0.1\n  # the yaw loop\n"
+            "  yaw_rate:\n    gain: 0.5   # from identify\n    tau: 0.4\n    tau_closed: 0.2\n"
+            "  replan_hz: 0.0\ntracker:\n  gain: 3\n")
+    out = replace_yaw_rate_block(text, {"gain": 0.68561, "tau": 0.69694})
+    assert out == text.replace("gain: 0.5 ", "gain: 0.6856 ").replace("tau: 0.4", "tau: 0.6969")
+    assert replace_yaw_rate_block("model:\n  tau_roll: 0.3\nonboard:\n  replan_hz: 0.0\n",
+                                  {"gain": 1.0, "tau": 1.0}) is None
+    assert replace_yaw_rate_block("model:\n  tau_roll: 0.3\n", {"gain": 1.0, "tau": 1.0}) is None
+
+
 def test_shipped_config_is_identified(cfg):
     """neo.yaml's model: section holds this plant's identified values (4 digits)."""
     r = identify(cfg, step_angles_deg=(5.0, 10.0, 15.0, -5.0, -10.0, -15.0))
@@ -127,7 +164,8 @@ def test_cli_identify(tmp_path, capsys):
     out_file = tmp_path / "id.yaml"
     assert main(["identify", "--write", str(out_file)]) == 0
     cap = capsys.readouterr()
-    for word in ("tau_roll", "k_roll", "tau_pitch", "k_pitch", "drag_kd", "R²", "mav_control_rw"):
+    for word in ("tau_roll", "k_roll", "tau_pitch", "k_pitch", "drag_kd", "R²", "mav_control_rw",
+                 "yaw rate (onboard.yaw_rate"):
         assert word in cap.out
     assert "identify:" in cap.err               # progress goes to stderr
     new = yaml.safe_load(out_file.read_text())

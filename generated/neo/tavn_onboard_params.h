@@ -22,6 +22,13 @@
 #define TAVN_ONBOARD_K_ROLL 1.023                /* model: attitude gains, lumped drag */
 #define TAVN_ONBOARD_K_PITCH 1.024
 #define TAVN_ONBOARD_DRAG_KD 0.02454
+/* the vehicle's yaw-rate response r' = (GAIN u - r)/TAU (onboard.yaw_rate, identified) and
+ * the closed-loop time constant the compensator gives it; BANDWIDTH (rad/s) of the
+ * correction from the measured yaw (0: the model alone) */
+#define TAVN_ONBOARD_YAW_RATE_GAIN 0.6856
+#define TAVN_ONBOARD_YAW_RATE_TAU 0.6969
+#define TAVN_ONBOARD_YAW_RATE_TAU_CLOSED 0.2
+#define TAVN_ONBOARD_YAW_RATE_BANDWIDTH 0.0
 /* the runner's thrust map: throttle (0..1) = C0 + C1 * T, T in m/s^2 (onboard.thrust_map) */
 #define TAVN_ONBOARD_THRUST_C0 0.0
 #define TAVN_ONBOARD_THRUST_C1 0.04097859327217125

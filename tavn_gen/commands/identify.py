@@ -115,9 +115,14 @@ def run(args) -> int:
     print(f"# controller model identified from the plant ({cfg.source})")
     print(result.table())
     if args.write:
+        from ..identify import replace_yaw_rate_block
         text = replace_model_block(_source_text(cfg), result.model_values())
-        Path(args.write).write_text(text)
-        stderr_progress(f"identify: wrote {args.write} (model: section replaced)")
+        yaw = result.yaw_rate_values()
+        with_yaw = replace_yaw_rate_block(text, yaw) if yaw is not None else None
+        Path(args.write).write_text(with_yaw or text)
+        stderr_progress(f"identify: wrote {args.write} (model: section replaced"
+                        + (", onboard.yaw_rate gain and tau too)" if with_yaw else
+                           "; no onboard.yaw_rate block to update)"))
     return 0
 
 

@@ -40,7 +40,10 @@ tracker:
   N: 20
   dt: 0.1
   rk4_substeps: 2
-  Q: [80.0, 80.0, 120.0, 10.0, 10.0, 20.0, 80.0, 80.0, 100.0]
+  # Q_yaw 200 (mav_control_rw: 20): with the yaw-rate compensator (onboard.yaw_rate) the
+  # vehicle's yaw follows the command, so a stiffer yaw pays (paper-sim OVS flown avg px,
+  # 5 trials: 12.7/16.5/21.1/45.0 with 20, 10.9/14.7/19.1/42.2 with 200; README issue 14)
+  Q: [80.0, 80.0, 120.0, 10.0, 10.0, 200.0, 80.0, 80.0, 100.0]
   R: [50.0, 50.0, 10.0, 1.0]
   P: [160.0, 160.0, 240.0, 20.0, 20.0, 40.0, 160.0, 160.0, 200.0]
   qp_max_iter: 60   # PDAS iterations per QP; the PBVS start needs up to ~40 on one tick
@@ -125,3 +128,12 @@ onboard:
   # = 24.41 m/s², so it hovers at 9.81 / 24.41 = 0.402; fit c0, c1 for a real vehicle
   thrust_map:
     hover_throttle: 0.402
+  # The vehicle's yaw-rate response r' = (gain·u − r)/tau to a held ψ̇ command u, which the
+  # model (ψ̇ = ψ̇_cmd) leaves out: identified from the plant by `tavn-gen identify` (yaw-rate
+  # steps ±0.3, ±0.6 rad/s; R² 1.00000; `--write` updates gain and tau). The core inverts it
+  # so the yaw rate follows the tracker's command with tau_closed (firmware_host/README.md);
+  # leave the block out for the paper's command.
+  yaw_rate:
+    gain: 0.6856
+    tau: 0.6969
+    tau_closed: 0.2

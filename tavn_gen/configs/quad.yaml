@@ -39,7 +39,9 @@ tracker:
   N: 20
   dt: 0.1
   rk4_substeps: 2
-  Q: [80.0, 80.0, 120.0, 10.0, 10.0, 20.0, 80.0, 80.0, 100.0]
+  # Q_yaw 200 (20 before): with the yaw-rate compensator (onboard.yaw_rate) a stiffer yaw
+  # pays (paper-sim OVS flown avg px, 5 trials: 11.2/14.8/18.4/45.3 -> 10.2/13.4/17.2/41.7)
+  Q: [80.0, 80.0, 120.0, 10.0, 10.0, 200.0, 80.0, 80.0, 100.0]
   R: [50.0, 50.0, 10.0, 1.0]
   P: [160.0, 160.0, 240.0, 20.0, 20.0, 40.0, 160.0, 160.0, 200.0]
   qp_max_iter: 60   # PDAS iterations per QP; the PBVS start needs up to ~40 on one tick
@@ -103,3 +105,13 @@ observer:
   init_std_vel: 0.1
   init_std_force: 1.0
   f_max: 5.0
+
+# Onboard core: the defaults, and the yaw-rate response r' = (gain·u − r)/tau of this
+# quad's yaw loop (kp_yaw_rate 2 with rotor-drag damping), identified from its plant by
+# `tavn-gen identify --config quad` (yaw-rate steps; R² 1.00000); the core inverts it so
+# the yaw rate follows the tracker's command with tau_closed (firmware_host/README.md).
+onboard:
+  yaw_rate:
+    gain: 0.8579
+    tau: 0.4318
+    tau_closed: 0.2
