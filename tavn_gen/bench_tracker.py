@@ -57,8 +57,10 @@ def _harness(folder: Path, prefix: str) -> ctypes.CDLL:
     c = folder / "bench_harness.c"
     c.write_text(src)
     so = folder / "bench_harness.so"
+    # linked by its path: the library has no soname, so the harness needs exactly this
+    # file (with -l the loader reuses an already loaded lib<prefix>.so of another build)
     subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", str(so), str(c),
-                    f"-I{folder}", f"-L{folder}", f"-l{prefix}", f"-Wl,-rpath,{folder}"],
+                    f"-I{folder}", str(folder / f"lib{prefix}.so")],
                    check=True, capture_output=True)
     return ctypes.CDLL(str(so))
 
@@ -214,6 +216,75 @@ def _image_term_steps(cfg, weight: float, steps: int, f_true) -> tuple[list, int
     return times, bad
 
 
+def parse_constraints(spec: str) -> dict:
+    """``key=value,...`` (the keys of a ``constraints:`` block) as a dict, validated
+    like a config block (ConfigError naming the key and its range)."""
+    from .config import ConfigError, default_dict, from_dict
+    out = {}
+    for item in spec.split(","):
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"--constraints: {item!r} is not key=value (e.g. x_max=4.5,v_max=1.5)")
+        try:
+            out[key] = float(val)
+        except ValueError:
+            raise ConfigError(f"--constraints: {key} = {val!r} is not a number") from None
+    d = default_dict()
+    d["constraints"] = out
+    from_dict(d)    # validates the keys and their ranges
+    return out
+
+
+def _constrained_steps(cfg, rows: dict, steps: int, f_true) -> dict:
+    """Times (ns, in C) of the tracker with the soft state constraints ``rows`` on the
+    bench flight, step by step and then preparation + feedback, its statuses, which
+    feedbacks needed the rows (the QP's interior point, fallback 4) and the states."""
+    from .config import ConstraintsConfig
+    cfg = dataclasses.replace(cfg, constraints=ConstraintsConfig(**rows))   # rows: validated
+    N, dt, p = cfg.tracker.N, cfg.tracker.dt, cfg.prefix
+    hover = np.array([0.0, 0.0, 0.0, cfg.model.g])
+    out = {"ns": [], "status": [], "qp_iter": [], "x": [], "prep": [], "fb": [], "rows": []}
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d)
+        _progress(f"building the tracker with state constraints {rows}")
+        codegen.generate(cfg, folder)
+        codegen.compile_library(folder)
+        L = Library(folder)
+        H = _harness(folder, p)
+        step_fn, split_fn = getattr(H, f"{p}_bench_step"), getattr(H, f"{p}_bench_split")
+        step_fn.restype = split_fn.restype = ctypes.c_int
+        u0, ns = np.zeros(4), (ctypes.c_longlong * 2)()
+
+        def tracker_control(split):
+            t = Tracker(L)
+            t.set_disturbance(f_true)
+
+            def control(x, time):
+                for k in range(N + 1):
+                    t.set_reference(k, reference_at(time + k * dt), hover if k < N else None)
+                xc = np.ascontiguousarray(x)
+                if split:
+                    split_fn(t.handle, xc.ctypes.data_as(_D), u0.ctypes.data_as(_D), ns)
+                    out["prep"].append(ns[0])
+                    out["fb"].append(ns[1])
+                    out["rows"].append(t.qp_info()[1] == 4)    # untimed
+                else:
+                    out["status"].append(step_fn(t.handle, xc.ctypes.data_as(_D),
+                                                 u0.ctypes.data_as(_D), ns))
+                    out["ns"].append(ns[0])
+                    out["qp_iter"].append(t.qp_info()[0])
+                    out["x"].append(x.copy())
+                return u0.copy()
+            return control
+
+        _progress(f"{steps} closed-loop steps with the state constraints, then split")
+        _flight(cfg, steps, tracker_control(False), f_true)
+        _flight(cfg, steps, tracker_control(True), f_true)
+    out["cfg"] = cfg
+    return out
+
+
 def run(args) -> int:
     cfg = load_config(args.config)
     if args.N is not None and args.N != cfg.tracker.N:
@@ -342,6 +413,35 @@ def run(args) -> int:
         print(f"{name:34s}{s_img[0]:10.1f}{s_img[1]:10.1f}{s_img[2]:10.1f}")
         print(f"ratio with / without the image term (median step): {s_img[0] / s_step[0]:.2f}x; "
               f"non-zero statuses with it: {img_bad} of {steps}")
+    rows = getattr(args, "constraints", None)
+    if rows is not None:
+        c = _constrained_steps(cfg, rows, steps, f_true)
+        s_sc = _stats(c["ns"])
+        X = np.array(c["x"])
+        viol = 0.0
+        for name, idx, lo, hi in c["cfg"].constraints.rows():
+            y = np.linalg.norm(X[:, 6:9], axis=1) if name == "speed" else X[:, idx[0]]
+            if lo is not None:
+                viol = max(viol, float(np.max(lo - y)))
+            if hi is not None:
+                viol = max(viol, float(np.max(y - hi)))
+        rows_fb = np.asarray(c["rows"], bool)
+        fb = np.asarray(c["fb"], float)
+        print(f"with the constraints {rows}:")
+        for name, v in ((f"{p}_tracker_step", c["ns"]), (f"{p}_tracker_preparation", c["prep"]),
+                        (f"{p}_tracker_feedback", fb),
+                        ("  feedback, rows in the QP", fb[rows_fb]),
+                        ("  feedback, no row violated", fb[~rows_fb])):
+            if len(v):
+                m = _stats(v)
+                print(f"{name:34s}{m[0]:10.1f}{m[1]:10.1f}{m[2]:10.1f}")
+        print(f"ratio with / without the constraints (median step): {s_sc[0] / s_step[0]:.2f}x; "
+              f"feedbacks whose QP needed the rows (interior point): {int(rows_fb.sum())} of "
+              f"{steps}, max QP iterations {int(np.max(c['qp_iter']))}; non-zero statuses: "
+              f"{sum(1 for v in c['status'] if v != 0)} of {steps}")
+        print(f"largest violation flown {max(viol, 0.0):.4f} (tolerance "
+              f"{c['cfg'].constraints.tolerance:g}); max speed flown "
+              f"{np.linalg.norm(X[:, 6:9], axis=1).max():.3f} m/s, max x {X[:, 0].max():.3f} m")
     print(f"sizeof({p}_tracker) = {t_sizeof} bytes")
     own = sum(_text(size_out, f"{p}_{n}.o") for n in ("tracker", "qp", "status"))
     print(f"tracker code (text): {p}_tracker.o + {p}_qp.o + {p}_status.o = {own} bytes, "

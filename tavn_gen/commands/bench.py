@@ -23,6 +23,10 @@ def add_arguments(p):
     p.add_argument("--image-weight", type=float, default=None, metavar="W",
                    help="tracker: also time the perception-aware tracker (tracker.image_weight "
                         "= W, a target in view) on the same flight, against the plain one")
+    p.add_argument("--constraints", default=None, metavar="SPEC",
+                   help="tracker: also time the tracker with soft state constraints SPEC, "
+                        "the keys of a constraints: block as key=value pairs (e.g. "
+                        "x_max=4.5,v_max=1.5), on the same flight, against the plain one")
     p.add_argument("--generator", choices=("bench", "field"), default="bench",
                    help="planner --random: problems like the bench's (bench) or from any "
                         "side, target possibly behind the camera at the start (field)")
@@ -48,6 +52,12 @@ def run(args) -> int:
     w = getattr(args, "image_weight", None)
     if w is not None and not (0.0 < w <= 1e6):
         raise ConfigError(f"--image-weight = {w}: allowed (0, 1000000]")
+    spec = getattr(args, "constraints", None)
+    if spec is not None:
+        if args.target != "tracker":
+            raise ConfigError("--constraints: only for 'bench tracker'")
+        from ..bench_tracker import parse_constraints
+        args.constraints = parse_constraints(spec)
     name = f"tavn_gen.bench_{args.target}"
     try:
         mod = importlib.import_module(name)
