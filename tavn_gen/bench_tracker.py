@@ -281,6 +281,7 @@ def _constrained_steps(cfg, rows: dict, steps: int, f_true) -> dict:
         _progress(f"{steps} closed-loop steps with the state constraints, then split")
         _flight(cfg, steps, tracker_control(False), f_true)
         _flight(cfg, steps, tracker_control(True), f_true)
+        out["sizeof"] = Tracker(L).sizeof
     out["cfg"] = cfg
     return out
 
@@ -441,7 +442,8 @@ def run(args) -> int:
               f"{sum(1 for v in c['status'] if v != 0)} of {steps}")
         print(f"largest violation flown {max(viol, 0.0):.4f} (tolerance "
               f"{c['cfg'].constraints.tolerance:g}); max speed flown "
-              f"{np.linalg.norm(X[:, 6:9], axis=1).max():.3f} m/s, max x {X[:, 0].max():.3f} m")
+              f"{np.linalg.norm(X[:, 6:9], axis=1).max():.3f} m/s, max x {X[:, 0].max():.3f} m; "
+              f"sizeof({p}_tracker) with the rows {c['sizeof']} bytes")
     print(f"sizeof({p}_tracker) = {t_sizeof} bytes")
     own = sum(_text(size_out, f"{p}_{n}.o") for n in ("tracker", "qp", "status"))
     print(f"tracker code (text): {p}_tracker.o + {p}_qp.o + {p}_status.o = {own} bytes, "

@@ -296,10 +296,10 @@ class OnboardConfig:
 
 @dataclass(frozen=True)
 class ConstraintsConfig:
-    """Soft state constraints of the planner (and, later, the tracker): an exact l1
-    penalty ``weight`` per unit of violation at every node, so the problem stays feasible;
-    a solution violating them by more than ``tolerance`` is reported.  Absent keys: no
-    bound on that side.  Generated into ``<prefix>_planner_params.h``."""
+    """Soft state constraints of the planner and the tracker: an exact l1 penalty
+    ``weight`` per unit of violation at every node, so the problem stays feasible; a
+    solution violating them by more than ``tolerance`` is reported.  Absent keys: no
+    bound on that side.  Generated into ``<prefix>_config.h``."""
     z_min: typing.Optional[float] = _opt(None, lo=-1e4, hi=1e4, doc="altitude floor (m, world z up)")
     z_max: typing.Optional[float] = _opt(None, lo=-1e4, hi=1e4, doc="altitude ceiling (m)")
     x_min: typing.Optional[float] = _opt(None, lo=-1e5, hi=1e5, doc="geofence: least x (m)")
