@@ -255,11 +255,15 @@ def qp_structs(nx: int, nu: int):
                     ("hist", ctypes.c_ulonglong * 16), ("nhist", ctypes.c_int),
                     ("a_nz", ctypes.c_ubyte * nx), ("b_nz", ctypes.c_ubyte * nu),
                     ("a_row", ctypes.c_ubyte * (nx * nx)), ("b_row", ctypes.c_ubyte * (nx * nu)),
-                    ("nsc", ctypes.c_int), ("sc", ctypes.c_void_p)]
+                    ("nsc", ctypes.c_int), ("sc", ctypes.c_void_p),
+                    ("neq", ctypes.c_int), ("eqk", ctypes.c_int * QP_EQ_MAX),
+                    ("eqj", ctypes.c_int * QP_EQ_MAX), ("eqp", ctypes.c_int * QP_EQ_MAX),
+                    ("eqS", d * (QP_EQ_MAX * QP_EQ_MAX)), ("eqv", d * QP_EQ_MAX)]
     return Stage, Header
 
 
 QP_NSC_MAX = 8   # TAVN_QP_NSC_MAX
+QP_EQ_MAX = 48   # TAVN_QP_EQ_MAX
 
 
 def qp_sc_struct(nx: int):
@@ -270,7 +274,8 @@ def qp_sc_struct(nx: int):
         _fields_ = [("C", d * (m * nx)), ("lo", d * m), ("hi", d * m), ("rho", d * m),
                     ("sl", d * m), ("su", d * m), ("yl", d * m), ("yu", d * m),
                     ("tl", d * m), ("tu", d * m), ("wl", d * m), ("wu", d * m),
-                    ("Qs", d * (nx * nx)), ("qs", d * nx), ("x", d * nx)]
+                    ("Qs", d * (nx * nx)), ("qs", d * nx), ("x", d * nx), ("dya", d * m),
+                    ("cls", ctypes.c_int * (2 * m))]
     return StateRows
 
 
@@ -338,7 +343,10 @@ class QP:
         def per_stage(v):
             return np.clip(np.broadcast_to(np.asarray(v, float), (N + 1, nsc)), -1e20, 1e20)
         lo, hi, rho = per_stage(lo), per_stage(hi), per_stage(rho)
-        self._sc = (qp_sc_struct(self.nx) * (N + 1))()
+        Rows = qp_sc_struct(self.nx)
+        if ctypes.sizeof(Rows) != self.L.fn("qp_sizeof_sc")():
+            raise RuntimeError("ctypes layout of tavn_qp_sc does not match the library")
+        self._sc = (Rows * (N + 1))()
         for k in range(N + 1):
             rows = self._sc[k]
             for j in range(nsc):

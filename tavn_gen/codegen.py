@@ -298,7 +298,8 @@ def _constraints_manifest(cfg: Config) -> dict:
                  for n, idx, lo, hi in c.rows()],
         "weight": c.weight, "tolerance": c.tolerance,
         "method": "soft, exact l1 penalty weight*(s_lo + s_hi), slacks s >= 0, at nodes 1..N; "
-                  "speed linearised at the iterate; QP: Riccati primal-dual interior point"}}
+                  "speed linearised at the iterate; QP: exact Riccati solve of the sides' "
+                  "classification (warm, else from a Mehrotra interior point)"}}
 
 
 def _onboard_context(cfg: Config) -> dict:

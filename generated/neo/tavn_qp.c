@@ -8,6 +8,7 @@
 
 int tavn_qp_sizeof_stage(void) { return (int)sizeof(tavn_qp_stage); }
 int tavn_qp_sizeof(void) { return (int)sizeof(tavn_qp); }
+int tavn_qp_sizeof_sc(void) { return (int)sizeof(tavn_qp_sc); }
 
 static int finite_vec(const double *v, int n)
 {
@@ -331,51 +332,54 @@ static int backward_stage(tavn_qp *qp, tavn_qp_stage *s, const tavn_qp_stage *n,
     return TAVN_OK;
 }
 
-/* LU with partial pivoting of the NX x NX matrix M (in place). */
-static int lu_factor(double *M, int *piv)
+/* LU with partial pivoting of the m x m matrix M (in place, column-major). */
+static int lu_factor_n(double *M, int *piv, int m)
 {
     int i, j, l;
     double scale = 0.0;
-    for (i = 0; i < NX * NX; ++i)
+    for (i = 0; i < m * m; ++i)
         if (fabs(M[i]) > scale) scale = fabs(M[i]);
     if (!(scale > 0.0)) return TAVN_QP_TERMINAL_SINGULAR;
-    for (j = 0; j < NX; ++j) {
+    for (j = 0; j < m; ++j) {
         int pr = j;
-        double best = fabs(M[j + NX * j]);
-        for (i = j + 1; i < NX; ++i)
-            if (fabs(M[i + NX * j]) > best) { best = fabs(M[i + NX * j]); pr = i; }
+        double best = fabs(M[j + m * j]);
+        for (i = j + 1; i < m; ++i)
+            if (fabs(M[i + m * j]) > best) { best = fabs(M[i + m * j]); pr = i; }
         piv[j] = pr;
         if (!(best > 1e-12 * scale)) return TAVN_QP_TERMINAL_SINGULAR;
         if (pr != j)
-            for (l = 0; l < NX; ++l) {
-                double t = M[j + NX * l];
-                M[j + NX * l] = M[pr + NX * l];
-                M[pr + NX * l] = t;
+            for (l = 0; l < m; ++l) {
+                double t = M[j + m * l];
+                M[j + m * l] = M[pr + m * l];
+                M[pr + m * l] = t;
             }
-        for (i = j + 1; i < NX; ++i) {
-            double f = M[i + NX * j] / M[j + NX * j];
-            M[i + NX * j] = f;
-            for (l = j + 1; l < NX; ++l) M[i + NX * l] -= f * M[j + NX * l];
+        for (i = j + 1; i < m; ++i) {
+            double f = M[i + m * j] / M[j + m * j];
+            M[i + m * j] = f;
+            for (l = j + 1; l < m; ++l) M[i + m * l] -= f * M[j + m * l];
         }
     }
     return TAVN_OK;
 }
 
-static void lu_solve(const double *M, const int *piv, double *x)
+static void lu_solve_n(const double *M, const int *piv, int m, double *x)
 {
     int i, l;
-    for (i = 0; i < NX; ++i) {
+    for (i = 0; i < m; ++i) {
         double t = x[piv[i]];
         x[piv[i]] = x[i];
         x[i] = t;
     }
-    for (i = 0; i < NX; ++i)
-        for (l = 0; l < i; ++l) x[i] -= M[i + NX * l] * x[l];
-    for (i = NX - 1; i >= 0; --i) {
-        for (l = i + 1; l < NX; ++l) x[i] -= M[i + NX * l] * x[l];
-        x[i] /= M[i + NX * i];
+    for (i = 0; i < m; ++i)
+        for (l = 0; l < i; ++l) x[i] -= M[i + m * l] * x[l];
+    for (i = m - 1; i >= 0; --i) {
+        for (l = i + 1; l < m; ++l) x[i] -= M[i + m * l] * x[l];
+        x[i] /= M[i + m * i];
     }
 }
+
+static int lu_factor(double *M, int *piv) { return lu_factor_n(M, piv, NX); }
+static void lu_solve(const double *M, const int *piv, double *x) { lu_solve_n(M, piv, NX, x); }
 
 /* Backward pass for the stages' act[].  top = N-1: the whole horizon.  top < N-1: only
  * stages top..0, the later ones keeping their factorisation (valid when the problem data
@@ -443,8 +447,88 @@ int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st)
     return factor(qp, st);
 }
 
-/* dx, du from dx0 with du = K dx + k + Kn nu (nu used when use_nu). */
-static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_nu)
+/* The vector part of the backward step (p_k, k_k) for new q, r, b with the matrices of
+ * the current factorisation (P_{k+1}, L, and K, Pi, Kn, Y_N unchanged):
+ * k = -G~⁻¹(r + Bᵀw + G_fa c_a) with w = p_{k+1} + P_{k+1} b, and
+ * p = q + Aᵀw + (S_k + BᵀP_{k+1}A)ᵀk = q + S_kᵀk + Aᵀ(w + P_{k+1} B k).
+ * hom: the homogeneous problem (b, r, q and the clamped values zero) with the extra
+ * linear term qx (or none) at this stage: a sensitivity of the solution. */
+static void backward_vector(const tavn_qp_stage *n, tavn_qp_stage *s, int hom, const double *qx)
+{
+    double w[NX], v[NX], bk[NX], rhs[NU], dinv[NU], ca[NX], pca[NX];
+    int i, l, a, any = 0;
+    const double *P = n->P, *A = s->A, *B = s->B;
+    for (i = 0; i < NX; ++i) { w[i] = n->p[i]; ca[i] = 0.0; }
+    if (!hom)
+        for (l = 0; l < NX; ++l) {
+            const double bl = s->b[l];
+            for (i = 0; i < NX; ++i) w[i] += P[i + NX * l] * bl;
+        }
+    for (a = 0; a < NU; ++a)
+        if (s->act[a] && !hom) {
+            const double c = bound_of(s, a);
+            any = 1;
+            for (i = 0; i < NX; ++i) ca[i] += B[i + NX * a] * c;
+        }
+    if (any)
+        for (i = 0; i < NX; ++i) {
+            double t = 0.0;
+            for (l = 0; l < NX; ++l) t += P[i + NX * l] * ca[l];
+            pca[i] = t;
+        }
+    for (a = 0; a < NU; ++a) {
+        double t;
+        dinv[a] = 1.0 / s->L[a + NU * a];
+        if (s->act[a]) { rhs[a] = hom ? 0.0 : bound_of(s, a); continue; }
+        t = hom ? 0.0 : s->r[a];
+        for (l = 0; l < NX; ++l) t += B[l + NX * a] * (any ? w[l] + pca[l] : w[l]);
+        if (any)
+            for (l = 0; l < NU; ++l)
+                if (s->act[l]) t += s->R[a + NU * l] * bound_of(s, l);
+        rhs[a] = -t;
+    }
+    chol_solve_d(s->L, dinv, rhs);
+    for (a = 0; a < NU; ++a) s->k[a] = rhs[a];
+    for (i = 0; i < NX; ++i) bk[i] = 0.0;
+    for (a = 0; a < NU; ++a)
+        for (i = 0; i < NX; ++i) bk[i] += B[i + NX * a] * rhs[a];
+    for (i = 0; i < NX; ++i) {
+        double t = w[i];
+        for (l = 0; l < NX; ++l) t += P[i + NX * l] * bk[l];
+        v[i] = t;
+    }
+    for (i = 0; i < NX; ++i) {
+        double t = (hom ? 0.0 : s->q[i]) + (qx ? qx[i] : 0.0);
+        for (a = 0; a < NU; ++a) t += s->S[a + NU * i] * rhs[a];
+        for (l = 0; l < NX; ++l) t += A[l + NX * i] * v[l];
+        s->p[i] = t;
+    }
+}
+
+/* The backward pass's vectors alone for the current (complete) factorisation. */
+static void factor_vector(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int k, i;
+    for (i = 0; i < NX; ++i) st[qp->N].p[i] = st[qp->N].q[i];
+    for (k = qp->N - 1; k >= 0; --k) backward_vector(&st[k + 1], &st[k], 0, 0);
+}
+
+/* The same for the homogeneous problem with the linear term qx at stage kx alone (the
+ * later stages' p and k are zero). */
+static void factor_sensitivity(tavn_qp *qp, tavn_qp_stage *st, int kx, const double *qx)
+{
+    int N = qp->N, k, i;
+    for (k = kx; k <= N; ++k) {
+        for (i = 0; i < NX; ++i) st[k].p[i] = (k == N && kx == N) ? qx[i] : 0.0;
+        if (k < N)
+            for (i = 0; i < NU; ++i) st[k].k[i] = 0.0;
+    }
+    for (k = kx < N ? kx : N - 1; k >= 0; --k)
+        backward_vector(&st[k + 1], &st[k], 1, k == kx ? qx : 0);
+}
+
+/* dx, du from dx0 with du = K dx + k + Kn nu (nu used when use_nu; hom: b taken as 0). */
+static void forward_b(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_nu, int hom)
 {
     int N = qp->N, i, l, a, k;
     for (i = 0; i < NX; ++i) st[0].dx[i] = dx0[i];
@@ -460,7 +544,7 @@ static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_n
         for (a = 0; a < NU; ++a) c->du[a] = du[a];
         /* dx_{k+1} = b + A dx + B du: dense axpys of contiguous columns (cheaper here than
          * scattering the structural non-zeros) */
-        for (i = 0; i < NX; ++i) xn[i] = c->b[i];
+        for (i = 0; i < NX; ++i) xn[i] = hom ? 0.0 : c->b[i];
         for (l = 0; l < NX; ++l) {
             const double v = c->dx[l];
             for (i = 0; i < NX; ++i) xn[i] += c->A[i + NX * l] * v;
@@ -470,6 +554,11 @@ static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_n
             for (i = 0; i < NX; ++i) xn[i] += c->B[i + NX * a] * v;
         }
     }
+}
+
+static void forward(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int use_nu)
+{
+    forward_b(qp, st, dx0, use_nu, 0);
 }
 
 /* lam_k = P_k dx_k + p_k (+ Pi_k nu) and g_k = R du + r + Bᵀlam_{k+1}. */
@@ -513,6 +602,21 @@ static int solve_fixed(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     }
     duals(qp, st);
     return TAVN_OK;
+}
+
+/* dx, du of the current factorisation (as solve_fixed, without the duals); hom: the
+ * homogeneous problem (dx0, b and c zero). */
+static void solve_primal(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int hom)
+{
+    int i;
+    forward_b(qp, st, dx0, 0, hom);
+    if (qp->terminal) {
+        double rhs[NX];
+        for (i = 0; i < NX; ++i) rhs[i] = (hom ? 0.0 : qp->c[i]) - st[qp->N].dx[i];
+        lu_solve(qp->M, qp->piv, rhs);
+        for (i = 0; i < NX; ++i) qp->nu[i] = rhs[i];
+        forward_b(qp, st, dx0, 1, hom);
+    }
 }
 
 static unsigned long long act_hash(const tavn_qp *qp, const tavn_qp_stage *st)
@@ -919,32 +1023,54 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     return s ? s : check_solution(qp, st);
 }
 
-/* Terminal mode, the first fallback when the primal-dual active set wanders: a
- * primal-dual interior point on the input bounds (slacks s, multipliers z, s z = σμ with
- * σ = 0.1, fraction to the boundary 0.995), each iteration one Riccati solve of the same
- * QP with R + diag(z_l/s_l + z_u/s_u) and a shifted r, so the dynamics and dx_N = c hold
- * exactly at every iterate; ~20-40 factorisations however many bounds are active, where
- * the active-set paths need one per change.  Its converged bound set then starts the
- * exact primal-dual active set, which finishes in one or two iterations.  The problem's
- * R and r are restored on return. */
+/* Terminal mode, the first fallback when the primal-dual active set wanders, and the
+ * solver of the soft state rows: a primal-dual interior point (Mehrotra predictor-
+ * corrector) on the input bounds (slacks s, multipliers z) and on the rows' sides (see
+ * below).  Each iteration factors one barrier-modified QP (R + diag(z_l/s_l + z_u/s_u),
+ * Q + H CᵀC at the rows) by the Riccati recursion and solves it twice: the affine
+ * (predictor) step with s z -> 0, then, through the same factorisation with a second
+ * right-hand side (backward_vector: the vector part of the recursion alone, a fifth of
+ * its cost), the combined step with the centring target σμ, σ = (μ_aff/μ)³, and the
+ * affine second-order products subtracted.  The dynamics and dx_N = c hold at every
+ * full step.  For the input-bound fallback its converged bound set then starts the exact
+ * primal-dual active set, which finishes in one or two iterations.  The problem's R, r
+ * (and Q, q) are restored on return. */
 #define IPM_MAX_ITER 60
-#define IPM_SIGMA 0.1
 #define IPM_TAU 0.995
-/* With state rows the interior solution is the answer (no exact active-set finish):
- * converged further, so that a weakly active row (multiplier 1e-3) is within ~1e-8 */
+/* With state rows the interior point stops at IPM_FINISH (relative μ, residuals) for
+ * the exact finish (exact_rows); when that fails it resumes to IPM_SC_MU, IPM_SC_RES and
+ * its solution is the answer (a weakly active row, multiplier 1e-3, within ~1e-8) */
+#define IPM_FINISH 1e-9
 #define IPM_SC_MU 1e-11
 #define IPM_SC_RES 1e-9
 
 /* The slack and multiplier steps of input a of stage c for the step dd of du from the
- * iterate du = c->d[a] (the linearised s z = σμ and the bound residuals). */
-static void ipm_direction(const tavn_qp_stage *c, int a, double dd, double sigma_mu,
+ * iterate du = c->d[a]: the linearised bound residuals and s z, with the right-hand
+ * sides cl = target - s_l z_l (- corrector), ch likewise. */
+static void ipm_direction(const tavn_qp_stage *c, int a, double dd, double cl, double ch,
                           double *dsl, double *dsu, double *dzl, double *dzu)
 {
     double pl = c->d[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->d[a] - c->su[a];
     *dsl = dd + pl;
     *dsu = ph - dd;
-    *dzl = (sigma_mu - c->sl[a] * c->zl[a] - c->zl[a] * *dsl) / c->sl[a];
-    *dzu = (sigma_mu - c->su[a] * c->zu[a] - c->zu[a] * *dsu) / c->su[a];
+    *dzl = (cl - c->zl[a] * *dsl) / c->sl[a];
+    *dzu = (ch - c->zu[a] * *dsu) / c->su[a];
+}
+
+/* Complementarity right-hand sides of input a: target - s z, and with corr the affine
+ * step's products Δs Δz (its Δdu kept in du_old) subtracted (Mehrotra's corrector). */
+static void ipm_targets(const tavn_qp_stage *c, int a, double target, int corr,
+                        double *cl, double *ch)
+{
+    *cl = target - c->sl[a] * c->zl[a];
+    *ch = target - c->su[a] * c->zu[a];
+    if (corr) {
+        double dsl, dsu, dzl, dzu;
+        ipm_direction(c, a, c->du_old[a], -c->sl[a] * c->zl[a], -c->su[a] * c->zu[a],
+                      &dsl, &dsu, &dzl, &dzu);
+        *cl -= dsl * dzl;
+        *ch -= dsu * dzu;
+    }
 }
 
 static void ipm_restore(tavn_qp *qp, tavn_qp_stage *st)
@@ -962,12 +1088,11 @@ static void ipm_restore(tavn_qp *qp, tavn_qp_stage *st)
  * rho - z - w = 0.  Eliminating Δs, Δt, Δz, Δw from the linearised system leaves, for
  * y, the convex term ½H y² + (g0 - H y_cur) y with H = D_t D_s / (D_t + D_s),
  * D_t = z/t, D_s = w/s: Q += H CᵀC, q += e (g0 - H y_cur) Cᵀ (the README derives it). */
-static int sc_side(const tavn_qp_sc *c, int j, int e, double *h)
-{
-    double b = e > 0 ? c->hi[j] : -c->lo[j];
-    *h = b;
-    return b < TAVN_QP_INF;
-}
+typedef struct sc_pair {
+    double *s, *t, *z, *w;   /* the side's soft slack, constraint slack, multipliers */
+    double h, rho;           /* its bound (e > 0: hi, else -lo) and weight */
+    double y, dya;           /* e C_j dx at the iterate, e times the affine step of C_j dx */
+} sc_pair;
 
 static double sc_row(const tavn_qp_sc *c, int j, const double *dx)
 {
@@ -977,13 +1102,29 @@ static double sc_row(const tavn_qp_sc *c, int j, const double *dx)
     return v;
 }
 
-/* The Newton steps (Δs, Δt, Δz, Δw) of one side for the step dy of its y. */
-static void sc_direction(double y, double h, double rho, double s, double t, double z,
-                         double w, double dy, double sigma_mu,
+/* One side of row j (e = ±1) of the stage's rows at the iterate c->x: 0 when absent. */
+static int sc_load(tavn_qp_sc *c, int j, int e, sc_pair *v)
+{
+    double b = e > 0 ? c->hi[j] : -c->lo[j];
+    if (!(b < TAVN_QP_INF)) return 0;
+    v->h = b;
+    v->rho = c->rho[j];
+    v->s = e > 0 ? &c->su[j] : &c->sl[j];
+    v->t = e > 0 ? &c->tu[j] : &c->tl[j];
+    v->z = e > 0 ? &c->yu[j] : &c->yl[j];
+    v->w = e > 0 ? &c->wu[j] : &c->wl[j];
+    v->y = e * sc_row(c, j, c->x);
+    v->dya = e * c->dya[j];
+    return 1;
+}
+
+/* The Newton steps (Δs, Δt, Δz, Δw) of a side for the step dy of its y, with the
+ * complementarity right-hand sides ct (for t z), cs (for s w). */
+static void sc_direction(const sc_pair *v, double dy, double ct, double cs,
                          double *ds, double *dt, double *dz, double *dw)
 {
-    double rp = y - s + t - h, rs = rho - z - w;
-    double ct = sigma_mu - t * z, cs = sigma_mu - s * w;
+    double s = *v->s, t = *v->t, z = *v->z, w = *v->w;
+    double rp = v->y - s + t - v->h, rs = v->rho - z - w;
     double Dt = z / t, Ds = w / s, E = ct / t + cs / s - rs;
     *ds = (Dt * (rp + dy) + E) / (Dt + Ds);
     *dt = -rp - dy + *ds;
@@ -991,15 +1132,181 @@ static void sc_direction(double y, double h, double rho, double s, double t, dou
     *dw = (cs - w * *ds) / s;
 }
 
-static void sc_ratio(double v, double dv, double *alpha)
+/* The side's complementarity right-hand sides (as ipm_targets). */
+static void sc_targets(const sc_pair *v, double target, int corr, double *ct, double *cs)
 {
-    if (dv < 0.0 && -IPM_TAU * v / dv < *alpha) *alpha = -IPM_TAU * v / dv;
+    *ct = target - *v->t * *v->z;
+    *cs = target - *v->s * *v->w;
+    if (corr) {
+        double ds, dt, dz, dw;
+        sc_direction(v, v->dya, -*v->t * *v->z, -*v->s * *v->w, &ds, &dt, &dz, &dw);
+        *ct -= dt * dz;
+        *cs -= ds * dw;
+    }
 }
 
-static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+static void sc_ratio(double v, double dv, double tau, double *alpha)
 {
-    int N = qp->N, k, a, it, s = TAVN_OK, j, e, m = 2 * N * NU;
-    double mu = 0.0, scale = 1.0, h;
+    if (dv < 0.0 && -tau * v / dv < *alpha) *alpha = -tau * v / dv;
+}
+
+/* The barrier-modified QP of the iterate (du in d, dx in the rows' x): r~ at the inputs
+ * and q~ at the rows for the complementarity target (corr: the corrector's), and with
+ * mat also R + D and Q + H CᵀC. */
+static void ipm_condense(tavn_qp *qp, tavn_qp_stage *st, double target, int corr, int mat)
+{
+    int N = qp->N, k, a, j, e, i, l;
+    for (k = 0; k < N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        if (mat)
+            for (a = 0; a < NU * NU; ++a) c->R[a] = c->Rs[a];
+        for (a = 0; a < NU; ++a) {
+            double dl = c->zl[a] / c->sl[a], dh = c->zu[a] / c->su[a], cl, ch;
+            double pl = c->d[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->d[a] - c->su[a];
+            ipm_targets(c, a, target, corr, &cl, &ch);
+            if (mat) c->R[a + NU * a] += dl + dh;
+            c->r[a] = c->rs[a] - c->zl[a] + c->zu[a] - (cl - c->zl[a] * pl) / c->sl[a]
+                      + (ch - c->zu[a] * ph) / c->su[a] - (dl + dh) * c->d[a];
+        }
+    }
+    for (k = 1; k <= N && qp->nsc > 0; ++k) {
+        tavn_qp_sc *c = &qp->sc[k];
+        double *Q = st[k].Q, *q = st[k].q;
+        if (mat)
+            for (a = 0; a < NX * NX; ++a) Q[a] = c->Qs[a];
+        for (a = 0; a < NX; ++a) q[a] = c->qs[a];
+        for (j = 0; j < qp->nsc; ++j)
+            for (e = -1; e <= 1; e += 2) {
+                sc_pair v;
+                double ct, cs, Dt, Ds, H, g0, rp, rs, *row = &c->C[NX * j];
+                if (!sc_load(c, j, e, &v)) continue;
+                sc_targets(&v, target, corr, &ct, &cs);
+                rp = v.y - *v.s + *v.t - v.h;
+                rs = v.rho - *v.z - *v.w;
+                Dt = *v.z / *v.t;
+                Ds = *v.w / *v.s;
+                H = Dt * Ds / (Dt + Ds);
+                g0 = *v.z + ct / *v.t + H * rp - Dt * (ct / *v.t + cs / *v.s - rs) / (Dt + Ds);
+                for (l = 0; l < NX; ++l) {
+                    if (row[l] == 0.0) continue;
+                    q[l] += e * (g0 - H * v.y) * row[l];
+                    if (mat)
+                        for (i = 0; i < NX; ++i) Q[i + NX * l] += H * row[i] * row[l];
+                }
+            }
+    }
+}
+
+/* After the affine solve: its Δdu (du_old) and its steps of the rows (dya). */
+static void ipm_keep_affine(tavn_qp *qp, tavn_qp_stage *st)
+{
+    int k, a, j;
+    for (k = 0; k < qp->N; ++k)
+        for (a = 0; a < NU; ++a) st[k].du_old[a] = st[k].du[a] - st[k].d[a];
+    for (k = 1; k <= qp->N && qp->nsc > 0; ++k) {
+        tavn_qp_sc *c = &qp->sc[k];
+        for (j = 0; j < qp->nsc; ++j) c->dya[j] = sc_row(c, j, st[k].dx) - sc_row(c, j, c->x);
+    }
+}
+
+#define IPM_RATIO 0   /* the largest step to the boundary (fraction tau) */
+#define IPM_GAP 1     /* the complementarity sum after the step alpha */
+#define IPM_TAKE 2    /* take the step alpha; the largest primal residual after it */
+
+/* One pass over every slack/multiplier pair with the step of the last solve (affine:
+ * du_old, dya; else du - d and dx against x, for the target and corrector). */
+static double ipm_sweep(tavn_qp *qp, tavn_qp_stage *st, int what, int affine, double target,
+                        double tau, double alpha)
+{
+    int N = qp->N, k, a, j, e;
+    double out = what == IPM_RATIO ? 1.0 : 0.0;
+    for (k = 0; k < N; ++k) {
+        tavn_qp_stage *c = &st[k];
+        for (a = 0; a < NU; ++a) {
+            double dd = affine ? c->du_old[a] : c->du[a] - c->d[a], cl, ch, dsl, dsu, dzl, dzu;
+            ipm_targets(c, a, affine ? 0.0 : target, !affine, &cl, &ch);
+            ipm_direction(c, a, dd, cl, ch, &dsl, &dsu, &dzl, &dzu);
+            if (what == IPM_RATIO) {
+                sc_ratio(c->sl[a], dsl, tau, &out);
+                sc_ratio(c->su[a], dsu, tau, &out);
+                sc_ratio(c->zl[a], dzl, tau, &out);
+                sc_ratio(c->zu[a], dzu, tau, &out);
+            } else if (what == IPM_GAP) {
+                out += (c->sl[a] + alpha * dsl) * (c->zl[a] + alpha * dzl)
+                       + (c->su[a] + alpha * dsu) * (c->zu[a] + alpha * dzu);
+            } else {
+                double pl, ph;
+                c->du[a] = c->d[a] + alpha * dd;
+                c->sl[a] += alpha * dsl;
+                c->su[a] += alpha * dsu;
+                c->zl[a] += alpha * dzl;
+                c->zu[a] += alpha * dzu;
+                pl = c->du[a] - c->lb[a] - c->sl[a];
+                ph = c->ub[a] - c->du[a] - c->su[a];
+                if (fabs(pl) > out) out = fabs(pl);
+                if (fabs(ph) > out) out = fabs(ph);
+            }
+        }
+    }
+    for (k = 1; k <= N && qp->nsc > 0; ++k) {
+        tavn_qp_sc *c = &qp->sc[k];
+        for (j = 0; j < qp->nsc; ++j)
+            for (e = -1; e <= 1; e += 2) {
+                sc_pair v;
+                double dy, ds, dt, dz, dw, ct, cs;
+                if (!sc_load(c, j, e, &v)) continue;
+                dy = affine ? v.dya : e * sc_row(c, j, st[k].dx) - v.y;
+                sc_targets(&v, affine ? 0.0 : target, !affine, &ct, &cs);
+                sc_direction(&v, dy, ct, cs, &ds, &dt, &dz, &dw);
+                if (what == IPM_RATIO) {
+                    sc_ratio(*v.s, ds, tau, &out);
+                    sc_ratio(*v.t, dt, tau, &out);
+                    sc_ratio(*v.z, dz, tau, &out);
+                    sc_ratio(*v.w, dw, tau, &out);
+                } else if (what == IPM_GAP) {
+                    out += (*v.s + alpha * ds) * (*v.w + alpha * dw)
+                           + (*v.t + alpha * dt) * (*v.z + alpha * dz);
+                } else {
+                    double y = v.y + alpha * dy, r;
+                    *v.s += alpha * ds;
+                    *v.t += alpha * dt;
+                    *v.z += alpha * dz;
+                    *v.w += alpha * dw;
+                    r = fabs(y - *v.s + *v.t - v.h);
+                    if (r > out) out = r;
+                    r = fabs(v.rho - *v.z - *v.w);
+                    if (r > out) out = r;
+                }
+            }
+    }
+    return out;
+}
+
+/* The iterate's complementarity sum. */
+static double ipm_gap(const tavn_qp *qp, const tavn_qp_stage *st)
+{
+    int k, a, j;
+    double gap = 0.0;
+    for (k = 0; k < qp->N; ++k)
+        for (a = 0; a < NU; ++a) gap += st[k].sl[a] * st[k].zl[a] + st[k].su[a] * st[k].zu[a];
+    for (k = 1; k <= qp->N && qp->nsc > 0; ++k)
+        for (j = 0; j < qp->nsc; ++j) {
+            const tavn_qp_sc *c = &qp->sc[k];
+            if (c->hi[j] < TAVN_QP_INF) gap += c->su[j] * c->wu[j] + c->tu[j] * c->yu[j];
+            if (c->lo[j] > -TAVN_QP_INF) gap += c->sl[j] * c->wl[j] + c->tl[j] * c->yl[j];
+        }
+    return gap;
+}
+
+/* resume: continue from the iterate of an earlier call (its du kept in d) to the
+ * tight tolerance; else from the start below, with state rows only to IPM_FINISH. */
+static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int resume)
+{
+    int N = qp->N, k, a, it, s = TAVN_OK, j, m = 2 * N * NU;
+    double mu = 0.0, scale = 1.0, res = HUGE_VAL, dres = 1.0;
+    double mu_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_MU : IPM_FINISH);
+    double res_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_RES : IPM_FINISH);
+    double dres_tol = qp->nsc == 0 ? 1e-9 : (resume ? 1e-10 : IPM_FINISH);
     for (k = 0; k < N; ++k) {
         tavn_qp_stage *c = &st[k];
         for (a = 0; a < NU * NU; ++a) c->Rs[a] = c->R[a];
@@ -1007,10 +1314,11 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             double w = c->ub[a] - c->lb[a];
             c->rs[a] = c->r[a];
             c->act[a] = 0;
+            if (fabs(c->Rs[a + NU * a]) > scale) scale = fabs(c->Rs[a + NU * a]);
+            if (resume) { c->du[a] = c->d[a]; continue; }
             c->du[a] = 0.5 * (c->lb[a] + c->ub[a]);
             c->sl[a] = c->su[a] = w > 2e-2 ? 0.5 * w : 1e-2;
             c->zl[a] = c->zu[a] = 1.0 + fabs(c->r[a]);
-            if (fabs(c->Rs[a + NU * a]) > scale) scale = fabs(c->Rs[a + NU * a]);
         }
     }
     if (qp->nsc > 0) {
@@ -1020,155 +1328,51 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             for (a = 0; a < NX * NX; ++a) c->Qs[a] = st[k].Q[a];
             for (a = 0; a < NX; ++a) c->qs[a] = st[k].q[a];
             for (j = 0; j < qp->nsc; ++j) {
+                double y, gu, gl;
                 if (c->rho[j] > scale) scale = c->rho[j];
+                m += 2 * ((c->hi[j] < TAVN_QP_INF) + (c->lo[j] > -TAVN_QP_INF));
+                if (resume) continue;
                 /* a start on y - s + t = h (the rows' primal residual stays 0) */
-                double y = sc_row(c, j, st[k].dx);
-                double gu = c->hi[j] - y, gl = y - c->lo[j];
+                y = sc_row(c, j, st[k].dx);
+                gu = c->hi[j] - y;
+                gl = y - c->lo[j];
                 c->su[j] = 1.0 + (gu < 0.0 ? -gu : 0.0);
                 c->tu[j] = 1.0 + (gu > 0.0 ? gu : 0.0);
                 c->sl[j] = 1.0 + (gl < 0.0 ? -gl : 0.0);
                 c->tl[j] = 1.0 + (gl > 0.0 ? gl : 0.0);
                 c->yl[j] = c->yu[j] = c->wl[j] = c->wu[j] = 0.5 * c->rho[j];
-                m += 2 * (sc_side(c, j, 1, &h) + sc_side(c, j, -1, &h));
             }
         }
     }
+    mu = ipm_gap(qp, st) / (double)m;
     for (it = 0; it < IPM_MAX_ITER; ++it) {
-        double alpha = 1.0, gap = 0.0, res = 0.0;
+        double alpha, mu_aff, sigma;
+        /* the iterate: du in d, dx in the rows' x */
         for (k = 0; k < N; ++k)
-            for (a = 0; a < NU; ++a)
-                gap += st[k].sl[a] * st[k].zl[a] + st[k].su[a] * st[k].zu[a];
+            for (a = 0; a < NU; ++a) st[k].d[a] = st[k].du[a];
         for (k = 1; k <= N && qp->nsc > 0; ++k)
-            for (j = 0; j < qp->nsc; ++j) {
-                const tavn_qp_sc *c = &qp->sc[k];
-                if (sc_side(c, j, 1, &h)) gap += c->su[j] * c->wu[j] + c->tu[j] * c->yu[j];
-                if (sc_side(c, j, -1, &h)) gap += c->sl[j] * c->wl[j] + c->tl[j] * c->yl[j];
-            }
-        mu = gap / (double)m;
-        /* the barrier-modified QP: R + D, r~ (see the derivation in the README) */
-        for (k = 0; k < N; ++k) {
-            tavn_qp_stage *c = &st[k];
-            for (a = 0; a < NU * NU; ++a) c->R[a] = c->Rs[a];
-            for (a = 0; a < NU; ++a) {
-                double dl = c->zl[a] / c->sl[a], dh = c->zu[a] / c->su[a];
-                double pl = c->du[a] - c->lb[a] - c->sl[a], ph = c->ub[a] - c->du[a] - c->su[a];
-                double cl = IPM_SIGMA * mu - c->sl[a] * c->zl[a];
-                double ch = IPM_SIGMA * mu - c->su[a] * c->zu[a];
-                c->R[a + NU * a] += dl + dh;
-                c->r[a] = c->rs[a] - c->zl[a] + c->zu[a] - (cl - c->zl[a] * pl) / c->sl[a]
-                          + (ch - c->zu[a] * ph) / c->su[a] - (dl + dh) * c->du[a];
-                c->d[a] = c->du[a];   /* the current du */
-            }
-        }
-        for (k = 1; k <= N && qp->nsc > 0; ++k) {
-            tavn_qp_sc *c = &qp->sc[k];
-            double *Q = st[k].Q, *q = st[k].q;
-            for (a = 0; a < NX * NX; ++a) Q[a] = c->Qs[a];
-            for (a = 0; a < NX; ++a) { q[a] = c->qs[a]; c->x[a] = st[k].dx[a]; }
-            for (j = 0; j < qp->nsc; ++j)
-                for (e = -1; e <= 1; e += 2) {
-                    double sv, tv, zv, wv, y, rp, rs, ct, cs, Dt, Ds, H, g0, *row = &c->C[NX * j];
-                    int i, l;
-                    if (!sc_side(c, j, e, &h)) continue;
-                    sv = e > 0 ? c->su[j] : c->sl[j];
-                    tv = e > 0 ? c->tu[j] : c->tl[j];
-                    zv = e > 0 ? c->yu[j] : c->yl[j];
-                    wv = e > 0 ? c->wu[j] : c->wl[j];
-                    y = e * sc_row(c, j, c->x);
-                    rp = y - sv + tv - h;
-                    rs = c->rho[j] - zv - wv;
-                    ct = IPM_SIGMA * mu - tv * zv;
-                    cs = IPM_SIGMA * mu - sv * wv;
-                    Dt = zv / tv;
-                    Ds = wv / sv;
-                    H = Dt * Ds / (Dt + Ds);
-                    g0 = zv + ct / tv + H * rp - Dt * (ct / tv + cs / sv - rs) / (Dt + Ds);
-                    for (l = 0; l < NX; ++l) {
-                        if (row[l] == 0.0) continue;
-                        q[l] += e * (g0 - H * y) * row[l];
-                        for (i = 0; i < NX; ++i) Q[i + NX * l] += H * row[i] * row[l];
-                    }
-                }
-        }
+            for (a = 0; a < NX; ++a) qp->sc[k].x[a] = st[k].dx[a];
+        /* predictor: the affine step (s z -> 0) */
+        ipm_condense(qp, st, 0.0, 0, 1);
         if ((s = factor(qp, st)) != 0) break;
-        solve_fixed(qp, st, dx0);
-        for (k = 1; k <= N && qp->nsc > 0; ++k) {
-            tavn_qp_sc *c = &qp->sc[k];
-            for (j = 0; j < qp->nsc; ++j)
-                for (e = -1; e <= 1; e += 2) {
-                    double y, dy, ds, dt, dz, dw, sv, tv, zv, wv;
-                    if (!sc_side(c, j, e, &h)) continue;
-                    sv = e > 0 ? c->su[j] : c->sl[j];
-                    tv = e > 0 ? c->tu[j] : c->tl[j];
-                    zv = e > 0 ? c->yu[j] : c->yl[j];
-                    wv = e > 0 ? c->wu[j] : c->wl[j];
-                    y = e * sc_row(c, j, c->x);
-                    dy = e * sc_row(c, j, st[k].dx) - y;
-                    sc_direction(y, h, c->rho[j], sv, tv, zv, wv, dy, IPM_SIGMA * mu,
-                                 &ds, &dt, &dz, &dw);
-                    sc_ratio(sv, ds, &alpha);
-                    sc_ratio(tv, dt, &alpha);
-                    sc_ratio(zv, dz, &alpha);
-                    sc_ratio(wv, dw, &alpha);
-                }
-        }
-        /* Δdu = du_new - du; Δs, Δz; the step to the boundary */
-        for (k = 0; k < N; ++k) {
-            tavn_qp_stage *c = &st[k];
-            for (a = 0; a < NU; ++a) {
-                double dd = c->du[a] - c->d[a], dsl, dsu, dzl, dzu;
-                ipm_direction(c, a, dd, IPM_SIGMA * mu, &dsl, &dsu, &dzl, &dzu);
-                if (dsl < 0.0 && -IPM_TAU * c->sl[a] / dsl < alpha) alpha = -IPM_TAU * c->sl[a] / dsl;
-                if (dsu < 0.0 && -IPM_TAU * c->su[a] / dsu < alpha) alpha = -IPM_TAU * c->su[a] / dsu;
-                if (dzl < 0.0 && -IPM_TAU * c->zl[a] / dzl < alpha) alpha = -IPM_TAU * c->zl[a] / dzl;
-                if (dzu < 0.0 && -IPM_TAU * c->zu[a] / dzu < alpha) alpha = -IPM_TAU * c->zu[a] / dzu;
-                c->du_old[a] = dd;   /* keep Δdu */
-            }
-        }
-        for (k = 0; k < N; ++k) {
-            tavn_qp_stage *c = &st[k];
-            for (a = 0; a < NU; ++a) {
-                double dd = c->du_old[a], dsl, dsu, dzl, dzu, pl, ph;
-                ipm_direction(c, a, dd, IPM_SIGMA * mu, &dsl, &dsu, &dzl, &dzu);
-                c->du[a] = c->d[a] + alpha * dd;
-                c->sl[a] += alpha * dsl;
-                c->su[a] += alpha * dsu;
-                c->zl[a] += alpha * dzl;
-                c->zu[a] += alpha * dzu;
-                pl = c->du[a] - c->lb[a] - c->sl[a];
-                ph = c->ub[a] - c->du[a] - c->su[a];
-                if (fabs(pl) > res) res = fabs(pl);
-                if (fabs(ph) > res) res = fabs(ph);
-            }
-        }
-        for (k = 1; k <= N && qp->nsc > 0; ++k) {
-            tavn_qp_sc *c = &qp->sc[k];
-            for (j = 0; j < qp->nsc; ++j)
-                for (e = -1; e <= 1; e += 2) {
-                    double y, dy, ds, dt, dz, dw, *sv, *tv, *zv, *wv;
-                    if (!sc_side(c, j, e, &h)) continue;
-                    sv = e > 0 ? &c->su[j] : &c->sl[j];
-                    tv = e > 0 ? &c->tu[j] : &c->tl[j];
-                    zv = e > 0 ? &c->yu[j] : &c->yl[j];
-                    wv = e > 0 ? &c->wu[j] : &c->wl[j];
-                    y = e * sc_row(c, j, c->x);
-                    dy = e * sc_row(c, j, st[k].dx) - y;
-                    sc_direction(y, h, c->rho[j], *sv, *tv, *zv, *wv, dy, IPM_SIGMA * mu,
-                                 &ds, &dt, &dz, &dw);
-                    *sv += alpha * ds;
-                    *tv += alpha * dt;
-                    *zv += alpha * dz;
-                    *wv += alpha * dw;
-                    y += alpha * dy;
-                    if (fabs(y - *sv + *tv - h) > res) res = fabs(y - *sv + *tv - h);
-                    if (fabs(c->rho[j] - *zv - *wv) > res) res = fabs(c->rho[j] - *zv - *wv);
-                }
-        }
+        solve_primal(qp, st, dx0, 0);
+        ipm_keep_affine(qp, st);
+        alpha = ipm_sweep(qp, st, IPM_RATIO, 1, 0.0, 1.0, 0.0);
+        mu_aff = ipm_sweep(qp, st, IPM_GAP, 1, 0.0, 0.0, alpha) / (double)m;
+        sigma = mu_aff / mu;
+        sigma = sigma > 1.0 ? 1.0 : sigma * sigma * sigma;
+        /* corrector: target σμ less the affine products, same factorisation */
+        ipm_condense(qp, st, sigma * mu, 1, 0);
+        factor_vector(qp, st);
+        solve_primal(qp, st, dx0, 0);
+        alpha = ipm_sweep(qp, st, IPM_RATIO, 0, sigma * mu, IPM_TAU, 0.0);
+        res = ipm_sweep(qp, st, IPM_TAKE, 0, sigma * mu, 0.0, alpha);
+        dres *= 1.0 - alpha;
         if (qp->nsc > 0) simulate(qp, st, dx0);   /* dx of the damped du */
         qp->iter++;
+        mu = ipm_gap(qp, st) / (double)m;
         if (!(mu - mu == 0.0)) { s = TAVN_NONFINITE_RESULT; break; }
-        if (qp->nsc == 0 ? mu <= 1e-9 * scale && res <= 1e-9
-                         : mu <= IPM_SC_MU * scale && res <= IPM_SC_RES) break;
+        if (mu <= mu_tol * scale && res <= res_tol && dres <= dres_tol) break;
     }
     ipm_restore(qp, st);
     for (k = 1; k <= N && qp->nsc > 0; ++k) {
@@ -1189,16 +1393,174 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     return TAVN_OK;
 }
 
-/* With soft state rows: the interior point alone (its solution is the answer; the
- * exact active set knows no state rows), then the exact violations and the input-bound
- * multipliers g of the final iterate. */
+/* The exact finish of the rows.  For a classification of every side (violated: the
+ * linear term e rho C_j in q; at the bound: e C_j dx_k = h, multiplier eta; inactive)
+ * and the input bound set act[], the solution is affine in the multipliers eta of the m
+ * sides at their bound: one factorisation, the solution without them and m homogeneous
+ * sensitivities (vector passes through the same factorisation, factor_sensitivity)
+ * give the m x m system S eta = -y0, then the exact solution.  It is the answer when
+ * consistent (0 <= eta <= rho, violated sides beyond, inactive within their bound, the
+ * input bounds optimal); else the classification is updated as a primal-dual active
+ * set and the solve repeated (at most SC_TRIES_WARM / _IPM times). */
+#define SC_INACTIVE 0
+#define SC_BOUND 1
+#define SC_VIOL 2
+#define SC_TRIES_WARM 8   /* from the last classification */
+#define SC_TRIES_IPM 8    /* from the interior point's */
+
+/* The classification of the sides from the interior point's iterate: violated where
+ * the soft slack exceeds its multiplier, inactive where the constraint slack does. */
+static void sc_classify(tavn_qp *qp)
+{
+    int k, j, e;
+    for (k = 1; k <= qp->N; ++k) {
+        tavn_qp_sc *c = &qp->sc[k];
+        for (j = 0; j < qp->nsc; ++j)
+            for (e = -1; e <= 1; e += 2) {
+                double sv = e > 0 ? c->su[j] : c->sl[j], zv = e > 0 ? c->yu[j] : c->yl[j];
+                double tv = e > 0 ? c->tu[j] : c->tl[j], wv = e > 0 ? c->wu[j] : c->wl[j];
+                c->cls[2 * j + (e > 0)] = sv > wv ? SC_VIOL : (tv > zv ? SC_INACTIVE : SC_BOUND);
+            }
+    }
+}
+
+static int exact_rows(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int max_tries)
+{
+    static const double zero[NX] = {0};
+    int N = qp->N, k, j, e, i, l, m, s = TAVN_OK, tries;
+    for (tries = 0; tries < max_tries; ++tries) {
+        int changes;
+        sc_pair v;
+        qp->iter++;
+        /* q with the violated sides' terms; the list of the sides at their bound */
+        m = 0;
+        for (k = 1; k <= N; ++k) {
+            tavn_qp_sc *c = &qp->sc[k];
+            for (i = 0; i < NX; ++i) st[k].q[i] = c->qs[i];
+            for (j = 0; j < qp->nsc; ++j)
+                for (e = -1; e <= 1; e += 2) {
+                    int cl = c->cls[2 * j + (e > 0)];
+                    if (!sc_load(c, j, e, &v)) continue;
+                    if (cl == SC_VIOL) {
+                        for (i = 0; i < NX; ++i) st[k].q[i] += e * v.rho * c->C[NX * j + i];
+                    } else if (cl == SC_BOUND) {
+                        if (m == TAVN_QP_EQ_MAX) { s = TAVN_QP_MAX_ITER; goto out; }
+                        qp->eqk[m] = k;
+                        qp->eqj[m++] = 2 * j + (e > 0);
+                    }
+                }
+        }
+        qp->neq = m;
+        if ((s = factor(qp, st)) != 0) goto out;
+        solve_primal(qp, st, dx0, 0);
+        for (i = 0; i < m; ++i) {
+            tavn_qp_sc *c = &qp->sc[qp->eqk[i]];
+            int jj = qp->eqj[i] / 2, ee = qp->eqj[i] % 2 ? 1 : -1;
+            double h = ee > 0 ? c->hi[jj] : -c->lo[jj];
+            qp->eqv[i] = h - ee * sc_row(c, jj, st[qp->eqk[i]].dx);
+        }
+        for (l = 0; l < m; ++l) {
+            double qx[NX];
+            int jl = qp->eqj[l] / 2, el = qp->eqj[l] % 2 ? 1 : -1;
+            for (i = 0; i < NX; ++i) qx[i] = el * qp->sc[qp->eqk[l]].C[NX * jl + i];
+            factor_sensitivity(qp, st, qp->eqk[l], qx);
+            solve_primal(qp, st, zero, 1);
+            for (i = 0; i < m; ++i) {
+                int ji = qp->eqj[i] / 2, ei = qp->eqj[i] % 2 ? 1 : -1;
+                qp->eqS[i + m * l] = ei * sc_row(&qp->sc[qp->eqk[i]], ji, st[qp->eqk[i]].dx);
+            }
+        }
+        if (m > 0) {
+            if (lu_factor_n(qp->eqS, qp->eqp, m) != TAVN_OK) { s = TAVN_QP_SINGULAR; goto out; }
+            lu_solve_n(qp->eqS, qp->eqp, m, qp->eqv);
+        }
+        /* the solution with the multipliers eta */
+        for (i = 0; i < m; ++i) {
+            int ji = qp->eqj[i] / 2, ei = qp->eqj[i] % 2 ? 1 : -1;
+            const double *row = &qp->sc[qp->eqk[i]].C[NX * ji];
+            for (l = 0; l < NX; ++l) st[qp->eqk[i]].q[l] += ei * qp->eqv[i] * row[l];
+        }
+        factor_vector(qp, st);
+        solve_fixed(qp, st, dx0);
+        if (!finite_vec(qp->eqv, m)) { s = TAVN_NONFINITE_RESULT; goto out; }
+        /* consistency, or the primal-dual active-set update of the classification */
+        changes = update_active(qp, st);
+        i = 0;
+        for (k = 1; k <= N; ++k) {
+            tavn_qp_sc *c = &qp->sc[k];
+            for (j = 0; j < qp->nsc; ++j)
+                for (e = -1; e <= 1; e += 2) {
+                    int *cl = &c->cls[2 * j + (e > 0)];
+                    double d, tol;
+                    if (!sc_load(c, j, e, &v)) continue;
+                    d = e * sc_row(c, j, st[k].dx) - v.h;
+                    tol = 1e-9 * (1.0 + fabs(v.h));
+                    if (*cl == SC_BOUND) {
+                        double eta = qp->eqv[i++];
+                        if (eta < -1e-9 * (1.0 + v.rho)) { *cl = SC_INACTIVE; ++changes; }
+                        else if (eta > v.rho * (1.0 + 1e-9) + 1e-9) { *cl = SC_VIOL; ++changes; }
+                    } else if (*cl == SC_VIOL ? d < -tol : d > tol) {
+                        *cl = SC_BOUND;
+                        ++changes;
+                    }
+                }
+        }
+        if (changes == 0) {
+            /* the multipliers of the sides (the violations follow in state_constrained) */
+            i = 0;
+            for (k = 1; k <= N; ++k) {
+                tavn_qp_sc *c = &qp->sc[k];
+                for (j = 0; j < qp->nsc; ++j)
+                    for (e = -1; e <= 1; e += 2) {
+                        int cl = c->cls[2 * j + (e > 0)];
+                        double z = 0.0;
+                        if (sc_load(c, j, e, &v)) {
+                            if (cl == SC_VIOL) z = v.rho;
+                            else if (cl == SC_BOUND) z = clampd(qp->eqv[i++], 0.0, v.rho);
+                        }
+                        if (e > 0) c->yu[j] = z; else c->yl[j] = z;
+                    }
+            }
+            s = check_solution(qp, st);
+            goto out;
+        }
+    }
+    s = TAVN_QP_MAX_ITER;
+out:
+    for (k = 1; k <= N; ++k)
+        for (i = 0; i < NX; ++i) st[k].q[i] = qp->sc[k].qs[i];
+    qp->factored = 0;
+    return s;
+}
+
+/* With soft state rows: first the exact finish from the classification the last solve
+ * left in cls[] (warm: a QP whose bound set barely changed, e.g. the next SQP iteration,
+ * needs no interior point), else the interior point to IPM_FINISH and the exact finish
+ * from its classification (fallback 5), else the interior point to the tight
+ * tolerance, whose solution is the answer (fallback 4); then the exact violations. */
 static int state_constrained(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
-    int k, j, s;
-    qp->fallback = 4;
-    s = interior_point(qp, st, dx0);
-    if (s) return s;
-    simulate(qp, st, dx0);
+    int k, j, s, a;
+    qp->fallback = 6;
+    for (k = 1; k <= qp->N; ++k)
+        for (a = 0; a < NX; ++a) qp->sc[k].qs[a] = st[k].q[a];
+    s = exact_rows(qp, st, dx0, SC_TRIES_WARM);   /* cls[] as the last solve left it (0: inactive) */
+    if (s != TAVN_OK) {
+        qp->fallback = 5;
+        s = interior_point(qp, st, dx0, 0);
+        if (s) return s;
+        for (k = 0; k < qp->N; ++k)
+            for (a = 0; a < NU; ++a) st[k].d[a] = st[k].du[a];   /* the iterate, to resume */
+        sc_classify(qp);
+        s = exact_rows(qp, st, dx0, SC_TRIES_IPM);
+        if (s != TAVN_OK) {
+            qp->fallback = 4;
+            s = interior_point(qp, st, dx0, 1);
+            if (s) return s;
+            simulate(qp, st, dx0);
+            duals(qp, st);   /* costates of the converged barrier problem, g with the true R, r */
+        }
+    }
     for (k = 1; k <= qp->N; ++k) {
         tavn_qp_sc *c = &qp->sc[k];
         for (j = 0; j < qp->nsc; ++j) {
@@ -1207,7 +1569,6 @@ static int state_constrained(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
             c->sl[j] = c->lo[j] > -TAVN_QP_INF && y < c->lo[j] ? c->lo[j] - y : 0.0;
         }
     }
-    duals(qp, st);   /* costates of the converged barrier problem, g with the true R, r */
     return TAVN_OK;
 }
 
@@ -1223,7 +1584,7 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
         int iter = qp->iter;
         qp->iter = 0;
-        if (interior_point(qp, st, dx0) == TAVN_OK) {
+        if (interior_point(qp, st, dx0, 0) == TAVN_OK) {
             iter += qp->iter;
             qp->iter = 0;
             s = active_set(qp, st, dx0);

@@ -12,9 +12,9 @@
  * longer changes; each change refactors only the stages up to the last changed one
  * (the later ones' factorisation does not depend on it).  A repeated active set (cycling) switches to a primal active-set
  * method with projected face steps (monotone objective); with the terminal constraint,
- * a failed or cycling solve first runs a primal-dual interior point on the bounds (one
- * Riccati solve per iteration, ~25-45 in all) whose bound set starts the exact active
- * set again, and if that fails the method of multipliers on dx_N = c (inner box QPs
+ * a failed or cycling solve first runs a primal-dual interior point on the bounds
+ * (Mehrotra predictor-corrector: one Riccati factorisation and two solves per iteration)
+ * whose bound set starts the exact active set again, and if that fails the method of multipliers on dx_N = c (inner box QPs
  * without it), finished by an exact solve of the final active set.
  * The terminal constraint uses the affine dependence on its multiplier nu (9 extra
  * right-hand sides through the backward pass, which also accumulates dx_N/dnu, then
@@ -32,12 +32,15 @@
 #define TAVN_QP_HIST 16
 #define TAVN_QP_NSC_MAX 8      /* soft state-constraint rows per stage */
 #define TAVN_QP_INF 1e10       /* |lo| or |hi| >= this: that side of the row is absent */
+#define TAVN_QP_EQ_MAX 48      /* row sides at their bound the exact finish takes at once */
 
 /* Soft (exact l1) stage inequalities on the state, one per stage 0..N (stage 0 is fixed
  * by dx0 and ignored):  lo_j - sl_j <= C_j dx_k <= hi_j + su_j,  sl, su >= 0, the
  * objective gaining rho_j (sl_j + su_j).  The problem stays feasible whatever the
- * bounds.  Solved by a primal-dual interior point whose every iteration is one Riccati
- * solve (the rows condense into Q_k, q_k: see tavn_qp_set_state_constraints). */
+ * bounds.  Solved exactly for a classification of the rows' sides (violated, at the
+ * bound, inactive) by one factorisation and one sensitivity per side at its bound; the
+ * classification comes from the last solve (warm) or from a primal-dual interior point
+ * whose every iteration is one Riccati factorisation (the rows condense into Q_k, q_k). */
 typedef struct tavn_qp_sc {
     double C[TAVN_QP_NSC_MAX * TAVN_NX];   /* row j: C[TAVN_NX*j + i] */
     double lo[TAVN_QP_NSC_MAX], hi[TAVN_QP_NSC_MAX], rho[TAVN_QP_NSC_MAX];
@@ -47,6 +50,9 @@ typedef struct tavn_qp_sc {
     /* interior-point scratch: constraint slacks t, soft-slack multipliers w; Q, q kept */
     double tl[TAVN_QP_NSC_MAX], tu[TAVN_QP_NSC_MAX], wl[TAVN_QP_NSC_MAX], wu[TAVN_QP_NSC_MAX];
     double Qs[TAVN_NX * TAVN_NX], qs[TAVN_NX], x[TAVN_NX];
+    double dya[TAVN_QP_NSC_MAX];   /* the affine (predictor) step of C_j dx */
+    int cls[2 * TAVN_QP_NSC_MAX];  /* side 2j (lower), 2j+1 (upper): 0 inactive, 1 at the
+                                    * bound, 2 violated (the exact finish's classification) */
 } tavn_qp_sc;
 
 typedef struct tavn_qp_stage {
@@ -98,7 +104,9 @@ typedef struct tavn_qp {
     int iter;
     int factorizations;
     int fallback;          /* 0 none, 1 primal active set (cycling), 2 multipliers on nu
-                            * (terminal), 3 interior point then active set (terminal) */
+                            * (terminal), 3 interior point then active set (terminal);
+                            * with state rows: 6 exact finish from the last classification,
+                            * 5 interior point then exact finish, 4 interior point alone */
     double nu[TAVN_NX];
     double M[TAVN_NX * TAVN_NX]; /* LU of Y_N (terminal mode) */
     int piv[TAVN_NX];
@@ -114,6 +122,11 @@ typedef struct tavn_qp {
      * path above, untouched) */
     int nsc;
     tavn_qp_sc *sc;
+    /* exact finish of the rows: the sides at their bound (stage, 2j + upper), their
+     * sensitivity matrix (LU, pivots) and multipliers */
+    int neq;
+    int eqk[TAVN_QP_EQ_MAX], eqj[TAVN_QP_EQ_MAX], eqp[TAVN_QP_EQ_MAX];
+    double eqS[TAVN_QP_EQ_MAX * TAVN_QP_EQ_MAX], eqv[TAVN_QP_EQ_MAX];
 } tavn_qp;
 
 /* N >= 1 stages (arrays of N+1), max_iter >= 1.  Clears the terminal constraint. */
@@ -126,8 +139,10 @@ int tavn_qp_set_terminal(tavn_qp *qp, const double *c);
 int tavn_qp_set_structure(tavn_qp *qp, const unsigned char *A_nz, const unsigned char *B_nz);
 /* Soft state constraints: sc is the caller's array of N+1 stages (C, lo, hi, rho of
  * rows 0..nsc-1 filled in; rho > 0), nsc in 0..TAVN_QP_NSC_MAX (0 or sc NULL: none).
- * With rows the solve is the interior point (fallback 4), converged to 1e-9; the
- * violations and multipliers are returned in sc[k].sl/su/yl/yu. */
+ * With rows the solve is the exact finish (fallback 6 or 5, see tavn_qp.fallback) or,
+ * when no classification is consistent, the interior point converged to 1e-9 (fallback
+ * 4); the violations and multipliers are returned in sc[k].sl/su/yl/yu, the
+ * classification in sc[k].cls (kept: the next solve's warm start). */
 int tavn_qp_set_state_constraints(tavn_qp *qp, tavn_qp_sc *sc, int nsc);
 /* Sum over k >= 1 of rho_j (sl_j + su_j) of the current solution (0 without rows). */
 double tavn_qp_sc_penalty(const tavn_qp *qp);
@@ -143,6 +158,7 @@ double tavn_qp_objective(const tavn_qp *qp, const tavn_qp_stage *st);
 
 int tavn_qp_sizeof_stage(void);
 int tavn_qp_sizeof(void);
+int tavn_qp_sizeof_sc(void);   /* sizeof(tavn_qp_sc): the bindings' layout check */
 /* TAVN_ERR_CORRUPT unless every count and index the solver reads from qp and st[0..N]
  * is in range (N and max_iter as set up, flags 0/1, act[] in {-1, 0, 1}, the structure's
  * rows and the LU pivots < NX): the entry points' guard against a corrupted struct. */
