@@ -325,11 +325,14 @@ class QP:
             s = self.L.fn("qp_set_terminal")(ctypes.byref(self.h), _ptr(arr))
         self.L.check("qp_set_terminal", s)
 
-    def set_state_constraints(self, C=None, lo=None, hi=None, rho=None):
+    def set_state_constraints(self, C=None, lo=None, hi=None, rho=None,
+                              keep_classification=False):
         """Soft state rows lo - sl <= C dx_k <= hi + su at stages 1..N, cost rho (sl + su).
 
         C (nsc, nx) or per stage (N+1, nsc, nx); lo, hi, rho (nsc,) or (N+1, nsc); None
-        removes them.  |bound| >= 1e10 (or inf) drops that side."""
+        removes them.  |bound| >= 1e10 (or inf) drops that side.  keep_classification:
+        rewrite the rows of the same count in place, keeping the sides' classification of
+        the last solve (the next solve's warm start), as a caller re-linearising them does."""
         if C is None:
             self._sc = None
             self.L.check("qp_set_state_constraints",
@@ -346,7 +349,9 @@ class QP:
         Rows = qp_sc_struct(self.nx)
         if ctypes.sizeof(Rows) != self.L.fn("qp_sizeof_sc")():
             raise RuntimeError("ctypes layout of tavn_qp_sc does not match the library")
-        self._sc = (Rows * (N + 1))()
+        if not (keep_classification and getattr(self, "_sc", None) is not None
+                and self._nsc == nsc):
+            self._sc = (Rows * (N + 1))()
         for k in range(N + 1):
             rows = self._sc[k]
             for j in range(nsc):

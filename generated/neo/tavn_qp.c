@@ -1040,7 +1040,8 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 /* With state rows the interior point stops at IPM_FINISH (relative μ, residuals) for
  * the exact finish (exact_rows); when that fails it resumes to IPM_SC_MU, IPM_SC_RES and
  * its solution is the answer (a weakly active row, multiplier 1e-3, within ~1e-8) */
-#define IPM_FINISH 1e-9
+#define IPM_FINISH 1e-10
+#define IPM_SIGMA_MIN 0.1
 #define IPM_SC_MU 1e-11
 #define IPM_SC_RES 1e-9
 
@@ -1361,6 +1362,9 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
         mu_aff = ipm_sweep(qp, st, IPM_GAP, 1, 0.0, 0.0, alpha) / (double)m;
         sigma = mu_aff / mu;
         sigma = sigma > 1.0 ? 1.0 : sigma * sigma * sigma;
+        /* resumed (the answer is the iterate itself): kept centred, as accuracy near the
+         * end needs balanced products more than the fewest iterations */
+        if (resume && sigma < IPM_SIGMA_MIN) sigma = IPM_SIGMA_MIN;
         /* corrector: target σμ less the affine products, same factorisation */
         ipm_condense(qp, st, sigma * mu, 1, 0);
         factor_vector(qp, st);
@@ -1405,7 +1409,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
 #define SC_INACTIVE 0
 #define SC_BOUND 1
 #define SC_VIOL 2
-#define SC_TRIES_WARM 8   /* from the last classification */
+#define SC_TRIES_WARM 12  /* from the last classification */
 #define SC_TRIES_IPM 8    /* from the interior point's */
 
 /* The classification of the sides from the interior point's iterate: violated where
@@ -1439,8 +1443,14 @@ static int exact_rows(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int max
             for (i = 0; i < NX; ++i) st[k].q[i] = c->qs[i];
             for (j = 0; j < qp->nsc; ++j)
                 for (e = -1; e <= 1; e += 2) {
-                    int cl = c->cls[2 * j + (e > 0)];
+                    int cl;
                     if (!sc_load(c, j, e, &v)) continue;
+                    /* with dx_N = c the rows at N are known: violated or not, never a
+                     * multiplier of their own (it would duplicate the terminal one) */
+                    if (k == N && qp->terminal)
+                        c->cls[2 * j + (e > 0)] = e * sc_row(c, j, qp->c) - v.h > 0.0 ? SC_VIOL
+                                                                                  : SC_INACTIVE;
+                    cl = c->cls[2 * j + (e > 0)];
                     if (cl == SC_VIOL) {
                         for (i = 0; i < NX; ++i) st[k].q[i] += e * v.rho * c->C[NX * j + i];
                     } else if (cl == SC_BOUND) {
@@ -1451,7 +1461,10 @@ static int exact_rows(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int max
                 }
         }
         qp->neq = m;
-        if ((s = factor(qp, st)) != 0) goto out;
+        /* the rows enter q alone: after the first try only the stages whose input bound
+         * set changed are refactored (the sensitivities overwrote p, k: recomputed) */
+        if ((s = tries == 0 ? factor(qp, st) : refactor(qp, st)) != 0) goto out;
+        if (tries > 0) factor_vector(qp, st);
         solve_primal(qp, st, dx0, 0);
         for (i = 0; i < m; ++i) {
             tavn_qp_sc *c = &qp->sc[qp->eqk[i]];
@@ -1499,7 +1512,7 @@ static int exact_rows(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int max
                         double eta = qp->eqv[i++];
                         if (eta < -1e-9 * (1.0 + v.rho)) { *cl = SC_INACTIVE; ++changes; }
                         else if (eta > v.rho * (1.0 + 1e-9) + 1e-9) { *cl = SC_VIOL; ++changes; }
-                    } else if (*cl == SC_VIOL ? d < -tol : d > tol) {
+                    } else if (!(k == N && qp->terminal) && (*cl == SC_VIOL ? d < -tol : d > tol)) {
                         *cl = SC_BOUND;
                         ++changes;
                     }
@@ -1548,7 +1561,9 @@ static int state_constrained(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     if (s != TAVN_OK) {
         qp->fallback = 5;
         s = interior_point(qp, st, dx0, 0);
-        if (s) return s;
+        /* a barrier factorisation that failed or the iteration limit still leave an
+         * interior iterate whose classification may be the right one */
+        if (s != TAVN_OK && s != TAVN_QP_SINGULAR && s != TAVN_QP_MAX_ITER) return s;
         for (k = 0; k < qp->N; ++k)
             for (a = 0; a < NU; ++a) st[k].d[a] = st[k].du[a];   /* the iterate, to resume */
         sc_classify(qp);
