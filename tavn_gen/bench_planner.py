@@ -21,7 +21,8 @@ fails, or C finds the lower of two different local minima.
 
 ``--constraints 'z_min=8,z_max=15'`` benches the planner with those soft state
 constraints (replacing the config's ``constraints:`` block; IPOPT solves the same NLP
-with slacks); the QP iterations printed are then the interior point's.
+with slacks); the QP iterations printed then count the interior point's iterations and
+the exact solves of the rows' classification.
 """
 from __future__ import annotations
 
@@ -265,12 +266,13 @@ def run(args) -> int:
         p99 = float(np.percentile(rec[name], 99))
         print(f"{label:30s}{m:11.2f}{p95:9.2f}{p99:9.2f}{mx:9.2f}{np.median(it[name]):10.0f}"
               f"{max(it[name]):10d}{fails[name]:8d}")
-    # QP iterations: active-set changes, or with state rows the interior point's iterations
+    # QP iterations: active-set changes, or with state rows interior-point iterations and
+    # exact row solves
     for name in ("cold", "warm"):
         per = np.asarray(qpit[name], float) / np.maximum(1, np.asarray(it[name], float))
         print(f"C {name}: QP iterations per solve median {np.median(qpit[name]):.0f}, max "
               f"{max(qpit[name])}; per SQP iteration median {np.median(per):.1f}, max {per.max():.1f}"
-              + (" (interior-point iterations: the QP has state rows)"
+              + (" (with state rows: interior-point iterations and exact row solves)"
                  if cfg.constraints is not None else ""))
     best = np.minimum(rec["ipopt"], rec["ipopt_pbvs"])
     ip = float(np.median(best))
