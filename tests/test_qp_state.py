@@ -293,6 +293,7 @@ def test_warm_start_with_a_changed_active_set(lib, seed):
     assert qp.solve(dx1) == 0
     second = certify(qp, st, N, dx1, C, lo2, hi2, rho)
     assert second != first
+    assert qp.solution()["fallback"] == 6   # solved from the kept classification, no interior point
 
 
 # seed 0 (problem 60) is left out: there the interior point's barrier factorisation
