@@ -217,19 +217,12 @@ def _image_term_steps(cfg, weight: float, steps: int, f_true) -> tuple[list, int
 
 
 def parse_constraints(spec: str) -> dict:
-    """``key=value,...`` (the keys of a ``constraints:`` block) as a dict, validated
-    like a config block (ConfigError naming the key and its range)."""
-    from .config import ConfigError, default_dict, from_dict
-    out = {}
-    for item in spec.split(","):
-        key, sep, val = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"--constraints: {item!r} is not key=value (e.g. x_max=4.5,v_max=1.5)")
-        try:
-            out[key] = float(val)
-        except ValueError:
-            raise ConfigError(f"--constraints: {key} = {val!r} is not a number") from None
+    """``key=value,...`` (the keys of a ``constraints:`` block, split by
+    :func:`tavn_gen.bench_planner.parse_constraints`) as a dict, validated like a config
+    block (ConfigError naming the key and its range)."""
+    from .bench_planner import parse_constraints as split
+    from .config import default_dict, from_dict
+    out = split(spec)
     d = default_dict()
     d["constraints"] = out
     from_dict(d)    # validates the keys and their ranges

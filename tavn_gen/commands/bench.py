@@ -25,16 +25,13 @@ def add_arguments(p):
                    help="tracker: also time the perception-aware tracker (tracker.image_weight "
                         "= W, a target in view) on the same flight, against the plain one")
     p.add_argument("--constraints", default=None, metavar="SPEC",
-                   help="tracker: also time the tracker with soft state constraints SPEC, "
-                        "the keys of a constraints: block as key=value pairs (e.g. "
-                        "x_max=4.5,v_max=1.5), on the same flight, against the plain one")
+                   help="soft state constraints SPEC, the keys of a constraints: block as "
+                        "key=value pairs (e.g. 'z_min=8,z_max=15'); tracker: also time the "
+                        "tracker with them on the same flight, against the plain one; "
+                        "planner: bench with them (they replace the config's own)")
     p.add_argument("--generator", choices=("bench", "field"), default="bench",
                    help="planner --random: problems like the bench's (bench) or from any "
                         "side, target possibly behind the camera at the start (field)")
-    p.add_argument("--constraints", default=None, metavar="SPEC",
-                   help="planner: soft state constraints for the bench, e.g. "
-                        "'z_min=8,z_max=15' (keys of the config's constraints: block; they "
-                        "replace the config's own)")
 
 
 def run(args) -> int:
@@ -54,17 +51,16 @@ def run(args) -> int:
         if args.target != "tracker":
             raise ConfigError("--long: only for 'bench tracker'")
         args.steps = max(args.steps, 100_000)
-    if getattr(args, "constraints", None) is not None and args.target != "planner":
-        raise ConfigError("--constraints: only for 'bench planner'")
     w = getattr(args, "image_weight", None)
     if w is not None and not (0.0 < w <= 1e6):
         raise ConfigError(f"--image-weight = {w}: allowed (0, 1000000]")
     spec = getattr(args, "constraints", None)
     if spec is not None:
-        if args.target != "tracker":
-            raise ConfigError("--constraints: only for 'bench tracker'")
-        from ..bench_tracker import parse_constraints
-        args.constraints = parse_constraints(spec)
+        if args.target not in ("tracker", "planner"):
+            raise ConfigError("--constraints: only for 'bench tracker' and 'bench planner'")
+        if args.target == "tracker":
+            from ..bench_tracker import parse_constraints
+            args.constraints = parse_constraints(spec)
     name = f"tavn_gen.bench_{args.target}"
     try:
         mod = importlib.import_module(name)
