@@ -1044,13 +1044,6 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 #define IPM_SIGMA_MIN 0.1
 #define IPM_SC_MU 1e-11
 #define IPM_SC_RES 1e-9
-/* Past the mu target the barrier diagonals (~ z^2 / mu: 1e14 and more with the tracker's
- * input-bound multipliers of ~1e3) can exhaust double precision in the Riccati
- * recursion: the residual then grows tenfold per iteration until P is indefinite (a
- * failed pivot).  So once mu is at its target a residual up to IPM_SC_RES_FLOOR is
- * accepted (the violations are recomputed from the simulated dx; the input box is the
- * callers' clamp). */
-#define IPM_SC_RES_FLOOR 1e-6
 
 /* The slack and multiplier steps of input a of stage c for the step dd of du from the
  * iterate du = c->d[a]: the linearised bound residuals and s z, with the right-hand
@@ -1384,9 +1377,6 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
         mu = ipm_gap(qp, st) / (double)m;
         if (!(mu - mu == 0.0)) { s = TAVN_NONFINITE_RESULT; break; }
         if (mu <= mu_tol * scale && res <= res_tol && dres <= dres_tol) break;
-        /* state rows and mu at its target: see IPM_SC_RES_FLOOR */
-        if (qp->nsc > 0 && mu <= mu_tol * scale && res <= IPM_SC_RES_FLOOR
-            && dres <= IPM_SC_RES_FLOOR) break;
     }
     ipm_restore(qp, st);
     for (k = 1; k <= N && qp->nsc > 0; ++k) {
