@@ -252,32 +252,51 @@ def test_start_with_the_target_behind_the_camera_is_solved_not_refused(cfg, plan
     assert converged >= 2
 
 
+def _check_cut_short(cfg, planner, sol, x0, xg, t_f, budget):
+    """A budget-limited solve: within the budget, and CUT_SHORT with a dynamically
+    feasible iterate (NumPy RK4), CUT_SHORT_FALLBACK with the PBVS poses, or converged."""
+    N, h = cfg.planner.N, t_f / cfg.planner.N
+    assert sol.iterations <= budget
+    if sol.status == binding.PLANNER_CUT_SHORT:
+        d = max(np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], np.zeros(3), h,
+                                     cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
+                for k in range(N))
+        assert d <= 1e-6 and np.all(sol.x[0] == x0)
+        assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
+        assert "cut short" in sol.message
+    elif sol.status == binding.PLANNER_CUT_SHORT_FALLBACK:
+        _is_pbvs_fallback(cfg, sol, x0, xg, t_f)
+    else:
+        assert sol.status == 0
+
+
 def test_budget_cuts_short_with_a_feasible_iterate(cfg, planner):
     """An iteration budget returns CUT_SHORT with a dynamically feasible iterate (NumPy
-    RK4), or CUT_SHORT_FALLBACK with the PBVS poses; a spent deadline stops at once."""
+    RK4), or CUT_SHORT_FALLBACK with the PBVS poses; a spent deadline stops at once.
+    (Paper-sim converges in about 6 iterations, before its first feasible iterate, so
+    CUT_SHORT itself is looked for on the first field problems that show it.)"""
+    from tavn_gen.bench_planner import random_problems
     sc = load_scenario("paper-sim")
     xg, P = sc.goal(cfg)
-    N, h = cfg.planner.N, 5.1 / cfg.planner.N
     seen = set()
     try:
         for budget in (1, 4, 8, 12):
             planner.set_budget(budget)
             planner.reset()
             sol = planner.solve(sc.x0, xg, P, 5.1)
-            assert sol.iterations <= budget
+            _check_cut_short(cfg, planner, sol, sc.x0, xg, 5.1, budget)
             seen.add(sol.status)
-            if sol.status == binding.PLANNER_CUT_SHORT:
-                d = max(np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], np.zeros(3), h,
-                                             cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
-                        for k in range(N))
-                assert d <= 1e-6 and np.all(sol.x[0] == sc.x0)
-                assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
-                assert "cut short" in sol.message
-            elif sol.status == binding.PLANNER_CUT_SHORT_FALLBACK:
-                _is_pbvs_fallback(cfg, sol, sc.x0, xg, 5.1)
-            else:
-                assert sol.status == 0
+        for x0, xg2, P2, t_f in random_problems(cfg, 40, seed=1, generator="field"):
+            for budget in (6, 10, 14):
+                planner.set_budget(budget)
+                planner.reset()
+                sol = planner.solve(x0, xg2, P2, t_f)
+                _check_cut_short(cfg, planner, sol, x0, xg2, t_f, budget)
+                seen.add(sol.status)
+            if binding.PLANNER_CUT_SHORT in seen:
+                break
         assert binding.PLANNER_CUT_SHORT in seen
+        assert binding.PLANNER_CUT_SHORT_FALLBACK in seen
         planner.set_budget(0, deadline_us=1e-3)
         planner.reset()
         sol = planner.solve(sc.x0, xg, P, 5.1)

@@ -14,10 +14,9 @@
 #define DEPTH_MIN 0.05      /* m: the target must stay this far in front of the camera */
 #define ARMIJO 1e-4
 #define MAX_BACKTRACK 30
-#define NEWTON_SWITCH 1e-1
+#define NEWTON_SWITCH 1e30 /* KKT level for Newton steps: from the 2nd iteration (theta blends to GN) */
 #define FEAS_TOL 1e-10      /* max |dynamics defect| and |x_N - x_goal| at convergence */
-#define REG_MIN 1e-4       /* Newton-Hessian regularisation delta: first try, and below it 0 */
-#define REG_MAX 1e1        /* beyond it the Hessian is too far from convex: Gauss-Newton */
+#define THETA_MIN 0.02     /* Newton-Hessian weight below which the Hessian is Gauss-Newton */
 #define NEWTON_TERMINAL_WEIGHT 1e7  /* convexifies the Riccati tail (solution unchanged) */
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 #define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
@@ -528,6 +527,7 @@ static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int mode,
 static int linearize(tavn_planner *p, int newton, int have)
 {
     int k, i, j, s;
+    double th = newton ? p->theta : 0.0;
     if (!have && (s = evaluate(p, p->x, p->u, newton ? EVAL_NEWTON : EVAL_GN, p->lam)) != 0)
         return s;
     for (k = 0; k <= N; ++k) {
@@ -541,8 +541,8 @@ static int linearize(tavn_planner *p, int newton, int have)
         memset(c->R, 0, sizeof c->R);
         memset(c->S, 0, sizeof c->S);
         if (newton) {
-            for (i = 0; i < NU * NU; ++i) c->R[i] = p->huu[k][i];
-            for (i = 0; i < NU * NX; ++i) c->S[i] = k > 0 ? p->hux[k][i] : 0.0;
+            for (i = 0; i < NU * NU; ++i) c->R[i] = th * p->huu[k][i];
+            for (i = 0; i < NU * NX; ++i) c->S[i] = k > 0 ? th * p->hux[k][i] : 0.0;
         }
         for (i = 0; i < NX; ++i) c->b[i] = p->fx[k][i] - p->x[k + 1][i];
         for (i = 0; i < NU; ++i) {
@@ -561,8 +561,8 @@ static int linearize(tavn_planner *p, int newton, int have)
         for (j = 0; j < NX; ++j) {
             c->q[j] += J[2 * j] * r[0] + J[2 * j + 1] * r[1];
             for (i = 0; i < NX; ++i)
-                c->Q[i + NX * j] += newton ? p->hxx[k][i + NX * j]
-                                           : J[2 * i] * J[2 * j] + J[2 * i + 1] * J[2 * j + 1];
+                c->Q[i + NX * j] += (newton ? th * p->hxx[k][i + NX * j] : 0.0)
+                                    + (1.0 - th) * (J[2 * i] * J[2 * j] + J[2 * i + 1] * J[2 * j + 1]);
         }
         if (!tavn_finite_vec(c->A, NX * NX) || !tavn_finite_vec(c->B, NX * NU)
             || !tavn_finite_vec(c->Q, NX * NX) || !tavn_finite_vec(c->q, NX))
@@ -640,17 +640,6 @@ static double kkt_at(const tavn_planner *p, double (*X)[NX], double (*U)[NU], do
     return tavn_finite(m) ? m : HUGE_VAL;
 }
 
-/* + d I on the Hessian blocks of the free variables (Q_k for k >= 1, R_k). */
-static void shift_hessian(tavn_planner *p, double d)
-{
-    int k, i;
-    for (k = 0; k < N; ++k) {
-        for (i = 0; i < NU; ++i) p->st[k].R[i + NU * i] += d;
-        if (k > 0)
-            for (i = 0; i < NX; ++i) p->st[k].Q[i + NX * i] += d;
-    }
-}
-
 static int fail(tavn_planner *p, const double *x0, double t_f, int status)
 {
     interpolate(p, x0, t_f);
@@ -667,6 +656,50 @@ static int over_budget(const tavn_planner *p, int it, int budget)
            && !(p->clock(p->clock_ctx) - p->t_start < p->deadline_us);
 }
 
+/* The line-search trial x + alpha dx, u + alpha du (u clamped into its box) into xt, ut. */
+static void trial_point(tavn_planner *p, const double *x0, double alpha)
+{
+    int k, i;
+    for (k = 0; k <= N; ++k) {
+        for (i = 0; i < NX; ++i) p->xt[k][i] = p->x[k][i] + alpha * p->st[k].dx[i];
+        if (k < N)
+            for (i = 0; i < NU; ++i)
+                p->ut[k][i] = tavn_clampd(p->u[k][i] + alpha * p->st[k].du[i],
+                                          tavn_planner_u_min[i], tavn_planner_u_max[i]);
+    }
+    for (i = 0; i < NX; ++i) p->xt[0][i] = x0[i];
+}
+
+static int armijo(double phi, double phi0, double alpha, double D)
+{
+    return phi <= phi0 + ARMIJO * alpha * D;
+}
+
+/* The QP's step descends the l1 merit (slope < 0 with the penalty the line search will
+ * use): a Newton QP whose Hessian is not convex enough can pass every Riccati pivot
+ * and still return a step that climbs (its active set crossed a non-convex region). */
+static int descent(const tavn_planner *p)
+{
+    int k, i;
+    double g = 0.0, l1 = 0.0, lam = 0.0, mu, t;
+    for (k = 0; k < N; ++k) {
+        for (i = 0; i < NX; ++i) {
+            g += p->st[k].q[i] * p->st[k].dx[i];
+            l1 += fabs(p->st[k].b[i]);
+            if (fabs(p->st[k + 1].lam[i]) > lam) lam = fabs(p->st[k + 1].lam[i]);
+        }
+        for (i = 0; i < NU; ++i) g += p->st[k].r[i] * p->st[k].du[i];
+    }
+    for (i = 0; i < NX; ++i)
+        if (p->qp.terminal && fabs(p->qp.nu[i]) > lam) lam = fabs(p->qp.nu[i]);
+#ifdef TAVN_PLANNER_NSC
+    g += tavn_qp_sc_penalty(&p->qp) - sc_penalty(p->x);
+#endif
+    l1 += terminal_gap(p, p->x[N], &t);
+    mu = p->mu < 1.1 * lam ? 2.0 * lam : p->mu;
+    return g - mu * l1 < 0.0;
+}
+
 /* The SQP from the iterate in p->x, p->u (x_0 = x0, x_N = the goal set): TAVN_OK when
  * converged, else why not; newton: take Newton steps from the first iteration. */
 static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
@@ -677,13 +710,15 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
     p->mu = 0.0;
-    p->reg = 0.0;
+    p->theta = 1.0;
     for (it = 0;; ++it) {   /* a start that makes progress keeps the whole budget */
         if (over_budget(p, it, budget)) {
             p->iter = p->iter0 + it;
             p->objective = f;
             return TAVN_PLANNER_CUT_SHORT;
         }
+        if (newton && it > 0)   /* the Newton Hessian's weight recovers after a step */
+            p->theta = p->theta > 0.0 ? (p->theta < 0.25 ? 4.0 * p->theta : 1.0) : THETA_MIN;
         if ((s = linearize(p, newton, have == newton)) != 0) return s;
         have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
@@ -692,19 +727,20 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         s = tavn_qp_solve(&p->qp, p->st, zero);
         p->qp_iter += p->qp.iter;
         if (newton) {
-            /* inertia correction (as IPOPT's): a Hessian that is not positive
-             * definite on the reduced space (a Riccati pivot fails) gets + delta I, from a
-             * third of the last successful delta, grown eightfold until the QP is convex */
-            double d = p->reg / 3.0, applied = 0.0;
-            if (d < REG_MIN) d = REG_MIN;
-            if (s == TAVN_OK) p->reg = p->reg / 3.0 > REG_MIN ? p->reg / 3.0 : 0.0;
-            while (s == TAVN_QP_SINGULAR && d <= REG_MAX) {
-                shift_hessian(p, d - applied);
-                applied = d;
+            /* a Newton QP that is not convex on the reduced space (a Riccati pivot
+             * fails) or whose step does not descend: the Hessian moves towards the
+             * Gauss-Newton one, H = H_GN + theta (H_exact - H_GN), theta quartered
+             * (0 below THETA_MIN: Gauss-Newton); theta grows fourfold again per step */
+            double th = p->theta;
+            if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
+            while (s == TAVN_QP_SINGULAR && th > 0.0) {
+                th = th > THETA_MIN ? 0.25 * th : 0.0;
+                p->theta = th;
+                if ((s = linearize(p, 1, 1)) != 0) return s;
+                terminal_weight(p, c, NEWTON_TERMINAL_WEIGHT);
                 s = tavn_qp_solve(&p->qp, p->st, zero);
                 p->qp_iter += p->qp.iter;
-                if (s == TAVN_OK) p->reg = d;
-                d *= 8.0;
+                if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
             }
         }
         if (newton && s != TAVN_OK) {
@@ -775,15 +811,9 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         phi0 = f + p->mu * dl1;
         alpha = 1.0;
         for (ls = 0; ls < MAX_BACKTRACK; ++ls, alpha *= 0.5) {
-            double ft, dt_l1, dt_max;
-            for (k = 0; k <= N; ++k) {
-                for (i = 0; i < NX; ++i) p->xt[k][i] = p->x[k][i] + alpha * p->st[k].dx[i];
-                if (k < N)
-                    for (i = 0; i < NU; ++i)
-                        p->ut[k][i] = tavn_clampd(p->u[k][i] + alpha * p->st[k].du[i],
-                                                  tavn_planner_u_min[i], tavn_planner_u_max[i]);
-            }
-            for (i = 0; i < NX; ++i) p->xt[0][i] = x0[i];
+            double ft = HUGE_VAL, dt_l1 = HUGE_VAL, dt_max;
+            int ok = 1;
+            trial_point(p, x0, alpha);
             if (ls == 0) {
                 /* the full step: evaluate the model there as the next linearisation needs
                  * it (Newton Hessians with this QP's multipliers if it will use them) */
@@ -794,34 +824,33 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                      * (RK4 ends, residuals) and the Newton evaluation, which
                      * recomputes the same merit, is made only when it accepts */
                     ft = objective(p, p->xt, p->ut);
-                    if (ft == HUGE_VAL) continue;
-                    dt_l1 = defects(p, p->xt, p->ut, p->fx, &dt_max);
-                    if (dt_l1 == HUGE_VAL) continue;
-                    dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
-                    phi = ft + p->mu * dt_l1;
-                    if (!(phi <= phi0 + ARMIJO * alpha * D || (phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0)))))
-                        continue;
+                    dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects(p, p->xt, p->ut, p->fx, &dt_max);
+                    if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
+                    ok = dt_l1 != HUGE_VAL && armijo(ft + p->mu * dt_l1, phi0, alpha, D);
                 }
-                for (k = 0; k <= N; ++k)
-                    for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
-                if (evaluate(p, p->xt, p->ut,
-                             precheck ? EVAL_KKT : nx_newton ? EVAL_NEWTON : EVAL_GN, p->lamt))
-                    continue;
-                ft = objective_evaluated(p, p->xt, p->ut);
-                if (ft == HUGE_VAL) continue;
-                dt_l1 = defects_evaluated(p->xt, p->fx, &dt_max);
-                if (dt_l1 == HUGE_VAL) continue;
-                have = precheck ? -1 : nx_newton;
+                if (ok) {
+                    int mode = precheck ? EVAL_KKT : nx_newton ? EVAL_NEWTON : EVAL_GN;
+                    for (k = 0; k <= N; ++k)
+                        for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
+                    if (evaluate(p, p->xt, p->ut, mode, p->lamt)) {
+                        ft = dt_l1 = HUGE_VAL;
+                    } else {
+                        ft = objective_evaluated(p, p->xt, p->ut);
+                        dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects_evaluated(p->xt, p->fx, &dt_max);
+                        if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
+                    }
+                    have = precheck ? -1 : nx_newton;
+                }
             } else {
                 have = -1;
                 ft = objective(p, p->xt, p->ut);
-                if (ft == HUGE_VAL) continue;
-                dt_l1 = defects(p, p->xt, p->ut, p->fx, &dt_max);
-                if (dt_l1 == HUGE_VAL) continue;
+                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects(p, p->xt, p->ut, p->fx, &dt_max);
+                if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
             }
-            dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
-            phi = ft + p->mu * dt_l1;
-            if (phi <= phi0 + ARMIJO * alpha * D || (alpha == 1.0 && phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0)))) {
+            phi = dt_l1 == HUGE_VAL ? HUGE_VAL : ft + p->mu * dt_l1;
+            ok = phi != HUGE_VAL && (armijo(phi, phi0, alpha, D)
+                                     || (alpha == 1.0 && phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0))));
+            if (ok) {
                 memcpy(p->x, p->xt, sizeof p->x);
                 memcpy(p->u, p->ut, sizeof p->u);
                 for (k = 0; k <= N; ++k)

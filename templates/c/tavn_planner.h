@@ -4,9 +4,9 @@
  *   min  sum_{k<N} ½|x_k - x_N|²_Q + ½|u_k - u_ref|²_R + ½ e(x_k)ᵀ H e(x_k)
  *   s.t. x_0 = x0, x_{k+1} = RK4(x_k, u_k, t_f/N), x_N = x_goal, u_min <= u_k <= u_max
  *
- * Method: SQP with a Gauss-Newton Hessian (the image term is a least-squares
- * residual), then near the solution Newton steps with the Lagrangian Hessian (inertia
- * corrected), each QP solved by the Riccati active-set solver of tavn_qp with its
+ * Method: SQP, a first Gauss-Newton step (the image term is a least-squares residual),
+ * then Newton steps with the Lagrangian Hessian blended towards the Gauss-Newton one,
+ * H_GN + theta (H - H_GN), where it is not convex or its step does not descend, each QP solved by the Riccati active-set solver of tavn_qp with its
  * exact terminal equality, globalised by a backtracking line search on the l1 merit
  * function f + mu*|defects|_1.  Warm start: the previous solution (after a solve or
  * tavn_planner_set_guess), else the cold start (tavn_planner_cold_start); after a
@@ -68,7 +68,7 @@ typedef struct tavn_planner {
     double f_ext[3];                         /* disturbance (tavn_planner_set_disturbance) */
     double h;                                /* t_f / N */
     double mu;                               /* l1 merit penalty */
-    double reg;                              /* Newton-phase regularisation delta */
+    double theta;                            /* Newton Hessian weight (H_GN + theta (H - H_GN)) */
     double objective;
     double kkt;                              /* final KKT residual (inf-norm) */
     double defect;                           /* final max |dynamics defect| */
