@@ -17,7 +17,8 @@ keeps the fastest, against the noise of a shared machine.
 off-axis goal view, a start 4-12 m behind it, 1.5-3.5 m/s on average; with
 ``--generator field`` :func:`field_problem`: starts from any side, the target possibly
 behind the camera) solved cold by C and by IPOPT, and counts how often both converge to the same objective (0.1 %), C alone
-fails, or C finds the lower of two different local minima.
+fails, or C finds the lower of two different local minima, with C's cold median, p95,
+p99 and max (with ``--repeat K`` each C solve the fastest of K; IPOPT once).
 """
 from __future__ import annotations
 
@@ -129,16 +130,20 @@ def _ipopt(nlp, cfg, x0, xg, P, t_f, start):
     return f, bool(stats.get("success")), int(stats.get("iter_count", -1)), dt
 
 
-def _robustness(cfg, pl, n: int, generator: str = "bench"):
-    """Cold C and IPOPT (same start) on n random problems: a line with the counts."""
+def _robustness(cfg, pl, n: int, generator: str = "bench", repeat: int = 1):
+    """Cold C and IPOPT (solve_ovs, from the PBVS poses) on n random problems: a line with
+    the counts and C's cold times (each the fastest of ``repeat`` solves)."""
     _progress(f"{n} random problems ({generator} generator), C and IPOPT")
     cases = random_problems(cfg, n, seed=1, generator=generator)
     same = c_lower = other = c_fail = ip_fail = both_fail = 0
     times = []
     for x0, xg, P, t_f in cases:
-        pl.reset()
-        s = pl.solve(x0, xg, P, t_f)
-        times.append(pl.last_solve_ns * 1e-6)
+        t_c = np.inf
+        for _ in range(repeat):
+            pl.reset()
+            s = pl.solve(x0, xg, P, t_f)
+            t_c = min(t_c, pl.last_solve_ns * 1e-6)
+        times.append(t_c)
         ref = solve_ovs(cfg, x0, xg, P, t_f)
         if not ref.success or not s.success:
             both_fail += not ref.success and not s.success
@@ -157,7 +162,7 @@ def _robustness(cfg, pl, n: int, generator: str = "bench"):
             f"C succeeded {ok_c}, IPOPT {ok_ip}; same optimum {same}, C's local optimum "
             f"lower {c_lower}, higher {other}; only C failed {c_fail}, only IPOPT {ip_fail}, "
             f"both {both_fail}; C cold median {m:.2f} ms, p95 {p95:.2f} ms, p99 {p99:.2f} ms, "
-            f"max {mx:.2f} ms")
+            f"max {mx:.2f} ms" + (f" (each the fastest of {repeat})" if repeat > 1 else ""))
 
 
 def run(args) -> int:
@@ -208,8 +213,8 @@ def run(args) -> int:
                     fails[name] += not ok
                     if ok and s.success and start == "cold":
                         rel.append(abs(s.objective - f_ip) / abs(f_ip))
-        robust = (_robustness(cfg, pl, args.random, getattr(args, "generator", "bench") or "bench")
-                  if getattr(args, "random", 0) else "")
+        robust = (_robustness(cfg, pl, args.random, getattr(args, "generator", "bench") or "bench",
+                              repeat) if getattr(args, "random", 0) else "")
     n = len(rec["cold"])
     print(f"tavn-gen bench planner: N = {cfg.planner.N}, RK4 substeps {cfg.planner.rk4_substeps}, "
           f"{n} problems (paper-sim, noisy goals, t_f in {list(T_F)} s)")

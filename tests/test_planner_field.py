@@ -1,0 +1,66 @@
+"""The generated C planner against IPOPT on random field problems (starts from any side,
+the target possibly behind the camera: ``bench_planner.field_problem``) for the three
+shipped vehicles: neo, the tight quadrotor (quad) and the light fast vehicle (light).
+
+On every problem IPOPT solves, the cold C solve must converge to a KKT point of the same
+NLP: objective within 0.1 % of IPOPT's or lower, RK4 defects (re-simulated in NumPy)
+<= 1e-8, x_N at the goal to 1e-6, inputs inside the box.  The first 6 problems of the
+seed are used per config (4-7 IPOPT solves each); `tavn-gen bench planner --random N
+--generator field --config C` runs the same comparison on N problems."""
+import numpy as np
+import pytest
+
+from tavn_gen import binding, codegen, reference
+from tavn_gen.bench_planner import random_problems
+from tavn_gen.config import load_config
+from tavn_gen.planner import solve_ovs
+from tavn_gen.rotations import wrap_angle
+
+pytestmark = pytest.mark.compiler
+
+CONFIGS = ("neo", "quad", "light")
+N_PROBLEMS = 6
+
+
+@pytest.fixture(scope="module", params=CONFIGS)
+def vehicle(request, tmp_path_factory, neo_build):
+    """(config, Planner) for each shipped vehicle (neo: the session's build)."""
+    cfg = load_config(request.param)
+    if request.param == "neo":
+        out = neo_build
+    else:
+        out = tmp_path_factory.getbasetemp() / f"tavn_{request.param}_build"
+        if not (out / "libtavn.so").is_file():
+            codegen.generate(cfg, out)
+            codegen.compile_library(out)
+    return cfg, binding.Planner(out)
+
+
+def _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg):
+    assert sol.status == 0, sol.message
+    assert sol.objective <= ref.objective + 1e-3 * abs(ref.objective)
+    N = cfg.planner.N
+    h = ref.trajectory.t[-1] / N
+    defects = [np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], np.zeros(3), h,
+                                    cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
+               for k in range(N)]
+    assert max(defects) <= 1e-8
+    xg_u = xg.copy()
+    xg_u[5] = x0[5] + wrap_angle(xg[5] - x0[5])
+    assert np.abs(sol.x[N] - xg_u).max() <= 1e-6
+    assert np.all(sol.x[0] == x0)
+    assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
+
+
+def test_field_problems_c_solves_what_ipopt_solves(vehicle):
+    cfg, planner = vehicle
+    solved = 0
+    for x0, xg, P, t_f in random_problems(cfg, N_PROBLEMS, seed=2026, generator="field"):
+        ref = solve_ovs(cfg, x0, xg, P, t_f)
+        planner.reset()
+        sol = planner.solve(x0, xg, P, t_f)
+        if not ref.success:
+            continue
+        _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+        solved += 1
+    assert solved >= N_PROBLEMS // 2   # the seed's problems are mostly solvable
