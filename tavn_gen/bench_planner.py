@@ -18,7 +18,8 @@ off-axis goal view, a start 4-12 m behind it, 1.5-3.5 m/s on average; with
 ``--generator field`` :func:`field_problem`: starts from any side, the target possibly
 behind the camera) solved cold by C and by IPOPT, and counts how often both converge to the same objective (0.1 %), C alone
 fails, or C finds the lower of two different local minima, with C's cold median, p95,
-p99 and max (with ``--repeat K`` each C solve the fastest of K; IPOPT once).
+p99 and max (with ``--repeat K`` each C solve the fastest of K; IPOPT once), in wall time
+and in the thread's CPU time (``time.thread_time_ns``: what a loaded host does not inflate).
 """
 from __future__ import annotations
 
@@ -136,14 +137,16 @@ def _robustness(cfg, pl, n: int, generator: str = "bench", repeat: int = 1):
     _progress(f"{n} random problems ({generator} generator), C and IPOPT")
     cases = random_problems(cfg, n, seed=1, generator=generator)
     same = c_lower = other = c_fail = ip_fail = both_fail = 0
-    times = []
+    times, cpu = [], []
     for x0, xg, P, t_f in cases:
-        t_c = np.inf
+        t_c = c_c = np.inf
         for _ in range(repeat):
             pl.reset()
             s = pl.solve(x0, xg, P, t_f)
             t_c = min(t_c, pl.last_solve_ns * 1e-6)
+            c_c = min(c_c, pl.last_solve_cpu_ns * 1e-6)
         times.append(t_c)
+        cpu.append(c_c)
         ref = solve_ovs(cfg, x0, xg, P, t_f)
         if not ref.success or not s.success:
             both_fail += not ref.success and not s.success
@@ -157,12 +160,16 @@ def _robustness(cfg, pl, n: int, generator: str = "bench", repeat: int = 1):
             other += 1
     m, p95, mx = _stats(times)
     p99 = float(np.percentile(times, 99))
+    cm, c95, cmx = _stats(cpu)
+    c99 = float(np.percentile(cpu, 99))
     ok_c, ok_ip = n - c_fail - both_fail, n - ip_fail - both_fail
     return (f"random problems ({generator} generator, seed 1, n = {n}, config {cfg.name}): "
             f"C succeeded {ok_c}, IPOPT {ok_ip}; same optimum {same}, C's local optimum "
             f"lower {c_lower}, higher {other}; only C failed {c_fail}, only IPOPT {ip_fail}, "
             f"both {both_fail}; C cold median {m:.2f} ms, p95 {p95:.2f} ms, p99 {p99:.2f} ms, "
-            f"max {mx:.2f} ms" + (f" (each the fastest of {repeat})" if repeat > 1 else ""))
+            f"max {mx:.2f} ms" + (f" (each the fastest of {repeat})" if repeat > 1 else "")
+            + f"; its thread CPU time median {cm:.2f} ms, p95 {c95:.2f} ms, p99 {c99:.2f} ms, "
+            f"max {cmx:.2f} ms (not inflated by other processes on a loaded host)")
 
 
 def run(args) -> int:
