@@ -5,7 +5,7 @@ shipped vehicles: neo, the tight quadrotor (quad) and the light fast vehicle (li
 On every problem IPOPT solves, the cold C solve must converge to a KKT point of the same
 NLP: objective within 0.1 % of IPOPT's or lower, RK4 defects (re-simulated in NumPy)
 <= 1e-8, x_N at the goal to 1e-6, inputs inside the box.  The first 6 problems of the
-seed are used per config (4-7 IPOPT solves each); `tavn-gen bench planner --random N
+seed are used per config (IPOPT solves 4, 4 and 5 of them: 13 comparisons); `tavn-gen bench planner --random N
 --generator field --config C` runs the same comparison on N problems."""
 import numpy as np
 import pytest
