@@ -5,7 +5,7 @@
 #include "tavn_config.h"
 
 /* diagonal weights of paper eq. 5 (stage Q, R; terminal P) */
-static const double tavn_tracker_Q[TAVN_NX] = { 80.0, 80.0, 120.0, 10.0, 10.0, 200.0, 80.0, 80.0, 100.0 };
+static const double tavn_tracker_Q[TAVN_NX] = { 80.0, 80.0, 120.0, 10.0, 10.0, 20.0, 80.0, 80.0, 100.0 };
 static const double tavn_tracker_R[TAVN_NU] = { 50.0, 50.0, 10.0, 1.0 };
 static const double tavn_tracker_P[TAVN_NX] = { 160.0, 160.0, 240.0, 20.0, 20.0, 40.0, 160.0, 160.0, 200.0 };
 /* box limits on u */

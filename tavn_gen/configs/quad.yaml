@@ -39,9 +39,10 @@ tracker:
   N: 20
   dt: 0.1
   rk4_substeps: 2
-  # Q_yaw 200 (20 before): with the yaw-rate compensator (onboard.yaw_rate) a stiffer yaw
-  # pays (paper-sim OVS flown avg px, 5 trials: 11.2/14.8/18.4/45.3 -> 10.2/13.4/17.2/41.7)
-  Q: [80.0, 80.0, 120.0, 10.0, 10.0, 200.0, 80.0, 80.0, 100.0]
+  # (Q_yaw 200 flies better with the yaw-rate compensator, README issue 14, but on 1 of 20
+  # random large-error OCPs the converged RTI then stops 1 % above IPOPT's optimum:
+  # tests/test_tracker.py; not shipped)
+  Q: [80.0, 80.0, 120.0, 10.0, 10.0, 20.0, 80.0, 80.0, 100.0]
   R: [50.0, 50.0, 10.0, 1.0]
   P: [160.0, 160.0, 240.0, 20.0, 20.0, 40.0, 160.0, 160.0, 200.0]
   qp_max_iter: 60   # PDAS iterations per QP; the PBVS start needs up to ~40 on one tick
