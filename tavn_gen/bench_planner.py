@@ -38,7 +38,7 @@ import numpy as np
 from . import codegen
 from .binding import Planner
 from .camera import Camera
-from .config import ConfigError, from_dict, load_config, read_yaml
+from .config import PLANNER_TF_MAX, ConfigError, from_dict, load_config, read_yaml
 from .goal import goal_pose, goal_state
 from .initial_guess import minimum_jerk
 from .pbvs import interpolate
@@ -113,7 +113,7 @@ def field_problem(cfg, rng):
     at 2-9 m, with a goal view anywhere in the image, a start 3-25 m away in any direction
     (above or below the goal, down to 0.5 m altitude), its yaw up to 100° off the target's
     bearing (the target may start outside the image or behind the camera), moving at up to
-    1.5 m/s, and t_f from a mean speed of 0.7-4 m/s on the L1 distance, at least 1.5 s."""
+    1.5 m/s, and t_f from a mean speed of 0.7-4 m/s on the L1 distance, in [1.5, 50] s."""
     cam = Camera.from_config(cfg)
     P = rng.uniform([-30, -30, 1.0], [30, 30, 15.0])
     facing = rng.uniform(-np.pi, np.pi)
@@ -129,7 +129,7 @@ def field_problem(cfg, rng):
     yaw0 = np.arctan2(P[1] - p0[1], P[0] - p0[0]) + rng.uniform(-1.75, 1.75)
     v0 = rng.uniform(-1.5, 1.5, 3) * rng.uniform() ** 2
     x0 = np.array([*p0, 0, 0, yaw0, *v0])
-    t_f = max(1.5, np.abs(p0 - pg).sum() / rng.uniform(0.7, 4.0))
+    t_f = min(PLANNER_TF_MAX, max(1.5, np.abs(p0 - pg).sum() / rng.uniform(0.7, 4.0)))
     return x0, xg, P, t_f
 
 

@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from .camera import Camera
-from .config import NU, NX, Config, ConfigError
+from .config import NU, NX, Config, ConfigError, check_tf
 from .model import projection_expr, rk4_expr
 from .pbvs import interpolate
 from .rotations import unwrap_near
@@ -79,10 +79,7 @@ def _finite(name, a, shape):
 
 
 def _check_tf(t_f):
-    if isinstance(t_f, bool) or not isinstance(t_f, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(t_f) or not 0.0 < t_f <= 1000.0:
-        raise PlannerError(f"t_f = {t_f!r} is out of range; allowed (0, 1000] s")
-    return float(t_f)
+    return check_tf(t_f, "t_f", PlannerError)
 
 
 class PlannerNLP:

@@ -266,10 +266,7 @@ def _tf_entry(which):
         "scenario": ("t_f_values[1]", scenario_values, every),
         "nominal_speed": ("t_f", lambda tf: sc.nominal_speed(xg, tf), every),
         "check_min_tf": ("t_f", lambda tf: feasibility.check_min_tf(cfg, x0, xg, tf), every),
-        # t_f <= 0, NaN and non-numbers meet the planner's own (0, 1000] check first
-        # (tests/test_planner.py); the rest of the range is the shared one
-        "solve_ovs": ("t_f", lambda tf: planner.solve_ovs(cfg, x0, xg, P, tf),
-                      lambda tf: isinstance(tf, float) and 0.0 < tf < float("inf")),
+        "solve_ovs": ("t_f", lambda tf: planner.solve_ovs(cfg, x0, xg, P, tf), every),
     }[which]
 
 

@@ -148,7 +148,7 @@ def test_build_nlp_is_cached_and_timeable(cfg, problem):
 
 
 @pytest.mark.parametrize("kw,words", [
-    (dict(t_f=0.0), ["t_f", "(0, 1000]"]),
+    (dict(t_f=0.0), ["t_f", "[0.01, 50] s"]),
     (dict(t_f=-2.0), ["t_f", "-2.0"]),
     (dict(t_f=float("nan")), ["t_f"]),
     (dict(x0=[0.0] * 8), ["x0", "9"]),
