@@ -693,7 +693,8 @@ static int descent(const tavn_planner *p)
     for (i = 0; i < NX; ++i)
         if (p->qp.terminal && fabs(p->qp.nu[i]) > lam) lam = fabs(p->qp.nu[i]);
 #ifdef TAVN_PLANNER_NSC
-    g += tavn_qp_sc_penalty(&p->qp) - sc_penalty(p->x);
+    /* sc_penalty reads X only; C99 has no implicit const conversion of an array pointer */
+    g += tavn_qp_sc_penalty(&p->qp) - sc_penalty((double (*)[NX])p->x);
 #endif
     l1 += terminal_gap(p, p->x[N], &t);
     mu = p->mu < 1.1 * lam ? 2.0 * lam : p->mu;
