@@ -35,54 +35,22 @@ static const int sc_index[NSC] = TAVN_PLANNER_SC_INDEX;
 static const double sc_lo[NSC] = TAVN_PLANNER_SC_LO;
 static const double sc_hi[NSC] = TAVN_PLANNER_SC_HI;
 
-static double sc_value(int j, const double *x)
-{
-    return sc_kind[j] ? sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8]) : x[sc_index[j]];
-}
+static const tavn_qp_rows sc_def = {NSC, sc_kind, sc_index, sc_lo, sc_hi,
+                                    TAVN_PLANNER_SC_WEIGHT};
 
 /* Sum (l1) and max of the rows' violations over nodes 1..N of X. */
-static double sc_violation(double (*X)[NX], double *vmax)
+static double sc_violation(const double *X, double *vmax)
 {
-    int k, j;
-    double s = 0.0, v;
-    *vmax = 0.0;
-    for (k = 1; k <= N; ++k)
-        for (j = 0; j < NSC; ++j) {
-            double y = sc_value(j, X[k]);
-            v = sc_lo[j] > -TAVN_QP_INF && y < sc_lo[j] ? sc_lo[j] - y
-                : (sc_hi[j] < TAVN_QP_INF && y > sc_hi[j] ? y - sc_hi[j] : 0.0);
-            s += v;
-            if (v > *vmax) *vmax = v;
-        }
-    return s;
+    return tavn_qp_rows_violation(&sc_def, X, 1, N, vmax);
 }
 
-/* The QP's rows linearised at the iterate: a box row bounds dx_i; the speed row is
- * v̄ᵀdv/|v̄| <= v_max - |v̄| (none while |v̄| ~ 0, where the bound cannot be active). */
+/* The QP's rows linearised at the iterate (tavn_qp_rows_linearise), nodes 1..N. */
 static void sc_rows(tavn_planner *p)
 {
-    int k, j, i;
-    for (k = 1; k <= N; ++k) {
-        tavn_qp_sc *c = &p->sc[k];
-        for (j = 0; j < NSC; ++j) {
-            double *row = &c->C[NX * j], y = sc_value(j, p->x[k]);
-            for (i = 0; i < NX; ++i) row[i] = 0.0;
-            c->rho[j] = TAVN_PLANNER_SC_WEIGHT;
-            c->lo[j] = sc_lo[j] > -TAVN_QP_INF ? sc_lo[j] - y : -TAVN_QP_INF;
-            c->hi[j] = sc_hi[j] < TAVN_QP_INF ? sc_hi[j] - y : TAVN_QP_INF;
-            if (sc_kind[j] == 0) {
-                row[sc_index[j]] = 1.0;
-            } else if (y > 1e-9) {
-                for (i = 6; i < 9; ++i) row[i] = p->x[k][i] / y;
-            } else {
-                c->lo[j] = -TAVN_QP_INF;
-                c->hi[j] = TAVN_QP_INF;
-            }
-        }
-    }
+    tavn_qp_rows_linearise(&sc_def, p->sc, &p->x[0][0], 1, N);
 }
 
-static double sc_penalty(double (*X)[NX])
+static double sc_penalty(const double *X)
 {
     double vmax;
     return TAVN_PLANNER_SC_WEIGHT * sc_violation(X, &vmax);
@@ -420,7 +388,7 @@ static double objective(const tavn_planner *p, double (*X)[NX], double (*U)[NU])
         f += 0.5 * (r[0] * r[0] + r[1] * r[1]);
     }
 #ifdef TAVN_PLANNER_NSC
-    f += sc_penalty(X);
+    f += sc_penalty(&X[0][0]);
 #endif
     return tavn_finite(f) ? f : HUGE_VAL;
 }
@@ -442,7 +410,7 @@ static double objective_evaluated(const tavn_planner *p, double (*X)[NX], double
         f += 0.5 * (p->res[k][0] * p->res[k][0] + p->res[k][1] * p->res[k][1]);
     }
 #ifdef TAVN_PLANNER_NSC
-    f += sc_penalty(X);
+    f += sc_penalty(&X[0][0]);
 #endif
     return tavn_finite(f) ? f : HUGE_VAL;
 }
@@ -693,8 +661,7 @@ static int descent(const tavn_planner *p)
     for (i = 0; i < NX; ++i)
         if (p->qp.terminal && fabs(p->qp.nu[i]) > lam) lam = fabs(p->qp.nu[i]);
 #ifdef TAVN_PLANNER_NSC
-    /* sc_penalty reads X only; C99 has no implicit const conversion of an array pointer */
-    g += tavn_qp_sc_penalty(&p->qp) - sc_penalty((double (*)[NX])p->x);
+    g += tavn_qp_sc_penalty(&p->qp) - sc_penalty(&p->x[0][0]);
 #endif
     l1 += terminal_gap(p, p->x[N], &t);
     mu = p->mu < 1.1 * lam ? 2.0 * lam : p->mu;
@@ -782,7 +749,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 #ifdef TAVN_PLANNER_NSC
         /* the l1 penalty's directional derivative: linearised violation (the QP's
          * slacks) minus the current one */
-        D += tavn_qp_sc_penalty(&p->qp) - sc_penalty(p->x);
+        D += tavn_qp_sc_penalty(&p->qp) - sc_penalty(&p->x[0][0]);
 #endif
         tl1 = terminal_gap(p, p->x[N], &tmax);
         dl1 += tl1;
@@ -1004,7 +971,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             p->warm = 1;
             p->lam_warm = 1;
 #ifdef TAVN_PLANNER_NSC
-            sc_violation(p->x, &p->violation);
+            sc_violation(&p->x[0][0], &p->violation);
             if (p->violation > TAVN_PLANNER_SC_TOL)
                 return (p->status = TAVN_PLANNER_STATE_VIOLATION);
 #endif
@@ -1019,7 +986,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         memcpy(p->u, p->ub, sizeof p->u);
         p->objective = p->fb;
 #ifdef TAVN_PLANNER_NSC
-        sc_violation(p->x, &p->violation);
+        sc_violation(&p->x[0][0], &p->violation);
 #endif
         p->warm = 1;   /* the next solve continues from it */
         p->lam_warm = 0;

@@ -60,6 +60,53 @@ double tavn_qp_sc_penalty(const tavn_qp *qp)
     return v;
 }
 
+static double rows_value(const tavn_qp_rows *r, int j, const double *x)
+{
+    return r->kind[j] ? sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8]) : x[r->index[j]];
+}
+
+double tavn_qp_rows_violation(const tavn_qp_rows *r, const double *x, int k0, int k1,
+                              double *vmax)
+{
+    int k, j;
+    double s = 0.0, v;
+    *vmax = 0.0;
+    for (k = k0; k <= k1; ++k)
+        for (j = 0; j < r->n; ++j) {
+            double y = rows_value(r, j, &x[NX * k]);
+            v = r->lo[j] > -TAVN_QP_INF && y < r->lo[j] ? r->lo[j] - y
+                : (r->hi[j] < TAVN_QP_INF && y > r->hi[j] ? y - r->hi[j] : 0.0);
+            s += v;
+            if (v > *vmax) *vmax = v;
+        }
+    return s;
+}
+
+void tavn_qp_rows_linearise(const tavn_qp_rows *r, tavn_qp_sc *sc, const double *x,
+                            int k0, int k1)
+{
+    int k, j, i;
+    for (k = k0; k <= k1; ++k) {
+        tavn_qp_sc *c = &sc[k];
+        const double *xk = &x[NX * k];
+        for (j = 0; j < r->n; ++j) {
+            double *row = &c->C[NX * j], y = rows_value(r, j, xk);
+            for (i = 0; i < NX; ++i) row[i] = 0.0;
+            c->rho[j] = r->weight;
+            c->lo[j] = r->lo[j] > -TAVN_QP_INF ? r->lo[j] - y : -TAVN_QP_INF;
+            c->hi[j] = r->hi[j] < TAVN_QP_INF ? r->hi[j] - y : TAVN_QP_INF;
+            if (r->kind[j] == 0) {
+                row[r->index[j]] = 1.0;
+            } else if (y > 1e-9) {
+                for (i = 6; i < 9; ++i) row[i] = xk[i] / y;
+            } else {
+                c->lo[j] = -TAVN_QP_INF;
+                c->hi[j] = TAVN_QP_INF;
+            }
+        }
+    }
+}
+
 int tavn_qp_set_structure(tavn_qp *qp, const unsigned char *A_nz, const unsigned char *B_nz)
 {
     int i, j;

@@ -147,6 +147,24 @@ int tavn_qp_set_state_constraints(tavn_qp *qp, tavn_qp_sc *sc, int nsc);
 /* Sum over k >= 1 of rho_j (sl_j + su_j) of the current solution (0 without rows). */
 double tavn_qp_sc_penalty(const tavn_qp *qp);
 
+/* The rows as the config states them (constraints: block): row j bounds the state
+ * component index[j] (kind 0) or the speed |(vx, vy, vz)| (kind 1) to [lo_j, hi_j]
+ * (+-TAVN_QP_INF: no side), exact l1 penalty weight per unit of violation. */
+typedef struct {
+    int n;
+    const int *kind, *index;
+    const double *lo, *hi;
+    double weight;
+} tavn_qp_rows;
+/* Sum (l1) and, in *vmax, the largest of the rows' violations at nodes k0..k1 of the
+ * states x (row-major, NX per node). */
+double tavn_qp_rows_violation(const tavn_qp_rows *r, const double *x, int k0, int k1,
+                              double *vmax);
+/* sc[k0..k1]: the rows linearised at x (a box row bounds dx_i; the speed row is
+ * v̄ᵀdv/|v̄| <= v_max - |v̄|, none while |v̄| ~ 0, where it cannot be active). */
+void tavn_qp_rows_linearise(const tavn_qp_rows *r, tavn_qp_sc *sc, const double *x,
+                            int k0, int k1);
+
 /* Backward recursion for the stages' current act[] (independent of dx_0). */
 int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st);
 /* Forward pass from dx0 and active-set iterations (refactoring when it changes). */

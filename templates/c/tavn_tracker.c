@@ -28,51 +28,19 @@ static const int sc_index[NSC] = TAVN_PLANNER_SC_INDEX;
 static const double sc_lo[NSC] = TAVN_PLANNER_SC_LO;
 static const double sc_hi[NSC] = TAVN_PLANNER_SC_HI;
 
-static double sc_value(int j, const double *x)
-{
-    return sc_kind[j] ? sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8]) : x[sc_index[j]];
-}
+static const tavn_qp_rows sc_def = {NSC, sc_kind, sc_index, sc_lo, sc_hi,
+                                    TAVN_PLANNER_SC_WEIGHT};
 
 /* The l1 penalty of the plan's violations at nodes 1..N; their max into *vmax. */
 static double sc_penalty(const tavn_tracker *t, double *vmax)
 {
-    int k, j;
-    double s = 0.0, v;
-    *vmax = 0.0;
-    for (k = 1; k <= N; ++k)
-        for (j = 0; j < NSC; ++j) {
-            double y = sc_value(j, t->x[k]);
-            v = sc_lo[j] > -TAVN_QP_INF && y < sc_lo[j] ? sc_lo[j] - y
-                : (sc_hi[j] < TAVN_QP_INF && y > sc_hi[j] ? y - sc_hi[j] : 0.0);
-            s += v;
-            if (v > *vmax) *vmax = v;
-        }
-    return TAVN_PLANNER_SC_WEIGHT * s;
+    return TAVN_PLANNER_SC_WEIGHT * tavn_qp_rows_violation(&sc_def, &t->x[0][0], 1, N, vmax);
 }
 
-/* The QP's rows linearised at the plan: a box row bounds dx_i; the speed row is
- * v̄ᵀdv/|v̄| <= v_max - |v̄| (none while |v̄| ~ 0, where it cannot be active). */
+/* The QP's rows linearised at the plan (tavn_qp_rows_linearise), nodes 0..N. */
 static void sc_rows(tavn_tracker *t)
 {
-    int k, j, i;
-    for (k = 0; k <= N; ++k) {
-        tavn_qp_sc *c = &t->sc[k];
-        for (j = 0; j < NSC; ++j) {
-            double *row = &c->C[NX * j], y = sc_value(j, t->x[k]);
-            for (i = 0; i < NX; ++i) row[i] = 0.0;
-            c->rho[j] = TAVN_PLANNER_SC_WEIGHT;
-            c->lo[j] = sc_lo[j] > -TAVN_QP_INF ? sc_lo[j] - y : -TAVN_QP_INF;
-            c->hi[j] = sc_hi[j] < TAVN_QP_INF ? sc_hi[j] - y : TAVN_QP_INF;
-            if (sc_kind[j] == 0) {
-                row[sc_index[j]] = 1.0;
-            } else if (y > 1e-9) {
-                for (i = 6; i < 9; ++i) row[i] = t->x[k][i] / y;
-            } else {
-                c->lo[j] = -TAVN_QP_INF;
-                c->hi[j] = TAVN_QP_INF;
-            }
-        }
-    }
+    tavn_qp_rows_linearise(&sc_def, t->sc, &t->x[0][0], 0, N);
 }
 
 /* The l1 penalty of the QP step's linearised rows; *worst: its largest violation. */
