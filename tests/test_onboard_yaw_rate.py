@@ -131,6 +131,26 @@ def test_observer_error_poles(neo_build):
     assert abs(r - 0.2) < 1e-4
 
 
+def test_observer_takes_the_wrapped_yaw(neo_build):
+    """The measured yaw is wrapped to (-pi, pi], the model's yaw is not: a vehicle turning
+    through +-pi gives the same commands and estimates whether the yaw it reports is
+    wrapped or not (the correction uses the wrapped difference)."""
+    a = math.exp(-DT / TAU)
+    out = []
+    for wrapped in (False, True):
+        c = YawRateCompensator(neo_build, K, TAU, TAU_C, 8.0, DT, -U_MAX, U_MAX)
+        psi, r, sent = 2.9, 0.0, []
+        st, us = c.command(1.0, psi, True)
+        for _ in range(400):                    # ~0.7 rad/s: through pi at ~0.4 s
+            psi, r = psi + K * us * DT + (r - K * us) * TAU * (1.0 - a), _plant_step(r, us)
+            meas = math.remainder(psi, 2.0 * math.pi) if wrapped else psi
+            st, us = c.command(1.0, meas, True)
+            sent.append((us, c.state()["r_hat"]))
+        out.append(np.array(sent))
+    assert psi > math.pi + 1.0                  # it did turn through pi
+    np.testing.assert_allclose(out[1], out[0], rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("bad", [
     dict(gain=0.0), dict(gain=float("nan")), dict(tau=-1.0), dict(tau=float("inf")),
     dict(tau_closed=0.0), dict(dt=0.0), dict(bandwidth=-1.0), dict(bandwidth=float("nan")),

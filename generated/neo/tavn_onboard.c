@@ -489,7 +489,7 @@ int tavn_onboard_yaw_rate_command(tavn_onboard_yaw_rate *c, double u_track, doub
             c->psi_hat = psi_meas;
             c->have_psi = 1;
         } else if (s_meas == TAVN_OK) {
-            double e = psi_meas - c->psi_hat;
+            double e = tavn_wrap(psi_meas - c->psi_hat);   /* the yaw is wrapped, the model not */
             c->psi_hat += c->L1 * e;
             c->r_hat += c->L2 * e;
         }
