@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from . import codegen
-from .binding import Planner
+from .binding import OK, PLANNER_CUT_SHORT, Planner
 from .camera import Camera
 from .config import PLANNER_TF_MAX, ConfigError, from_dict, load_config, read_yaml
 from .goal import goal_pose, goal_state
@@ -165,12 +165,31 @@ def _ipopt(nlp, cfg, x0, xg, P, t_f, start):
     return f, bool(stats.get("success")), int(stats.get("iter_count", -1)), dt
 
 
+def outcome(ref_success: bool, ref_objective: float, c_status: int, c_objective: float) -> str:
+    """How a C solve compares with IPOPT's on one problem: "same" optimum (0.1 %), C's
+    local optimum "lower" or "higher", "only_ipopt_failed", "both_failed", and for C's
+    failures where IPOPT succeeded "only_c_failed" or, when the budget cut C short at a
+    feasible iterate whose objective is within 0.1 % of IPOPT's or lower (the plan a
+    flight flies then), "only_c_cut_short_at_optimum"."""
+    tol = 1e-3 * abs(ref_objective)
+    c_success = c_status == OK
+    if not ref_success:
+        return "only_ipopt_failed" if c_success else "both_failed"
+    if not c_success:
+        at_opt = c_status == PLANNER_CUT_SHORT and c_objective <= ref_objective + tol
+        return "only_c_cut_short_at_optimum" if at_opt else "only_c_failed"
+    if abs(c_objective - ref_objective) <= tol:
+        return "same"
+    return "lower" if c_objective < ref_objective else "higher"
+
+
 def _robustness(cfg, pl, n: int, generator: str = "bench", repeat: int = 1):
     """Cold C and IPOPT (solve_ovs, from the PBVS poses) on n random problems: a line with
     the counts and C's cold times (each the fastest of ``repeat`` solves)."""
     _progress(f"{n} random problems ({generator} generator), C and IPOPT")
     cases = random_problems(cfg, n, seed=1, generator=generator)
-    same = c_lower = other = c_fail = ip_fail = both_fail = 0
+    count = dict.fromkeys(("same", "lower", "higher", "only_c_failed",
+                           "only_c_cut_short_at_optimum", "only_ipopt_failed", "both_failed"), 0)
     times, cpu = [], []
     for x0, xg, P, t_f in cases:
         t_c = c_c = np.inf
@@ -182,25 +201,21 @@ def _robustness(cfg, pl, n: int, generator: str = "bench", repeat: int = 1):
         times.append(t_c)
         cpu.append(c_c)
         ref = solve_ovs(cfg, x0, xg, P, t_f)
-        if not ref.success or not s.success:
-            both_fail += not ref.success and not s.success
-            c_fail += ref.success and not s.success
-            ip_fail += s.success and not ref.success
-        elif abs(s.objective - ref.objective) <= 1e-3 * abs(ref.objective):
-            same += 1
-        elif s.objective < ref.objective:
-            c_lower += 1
-        else:
-            other += 1
+        count[outcome(ref.success, ref.objective, s.status, s.objective)] += 1
     m, p95, mx = _stats(times)
     p99 = float(np.percentile(times, 99))
     cm, c95, cmx = _stats(cpu)
     c99 = float(np.percentile(cpu, 99))
-    ok_c, ok_ip = n - c_fail - both_fail, n - ip_fail - both_fail
+    cut = count["only_c_cut_short_at_optimum"]
+    c_fail = count["only_c_failed"] + cut
+    ok_c = n - c_fail - count["both_failed"]
+    ok_ip = n - count["only_ipopt_failed"] - count["both_failed"]
     return (f"random problems ({generator} generator, seed 1, n = {n}, config {cfg.name}): "
-            f"C succeeded {ok_c}, IPOPT {ok_ip}; same optimum {same}, C's local optimum "
-            f"lower {c_lower}, higher {other}; only C failed {c_fail}, only IPOPT {ip_fail}, "
-            f"both {both_fail}; C cold median {m:.2f} ms, p95 {p95:.2f} ms, p99 {p99:.2f} ms, "
+            f"C succeeded {ok_c}, IPOPT {ok_ip}; same optimum {count['same']}, C's local "
+            f"optimum lower {count['lower']}, higher {count['higher']}; only C failed {c_fail} "
+            f"({cut} of them cut short by the budget at a feasible iterate within 0.1 % of "
+            f"IPOPT's objective, the plan a flight flies), only IPOPT "
+            f"{count['only_ipopt_failed']}, both {count['both_failed']}; C cold median {m:.2f} ms, p95 {p95:.2f} ms, p99 {p99:.2f} ms, "
             f"max {mx:.2f} ms" + (f" (each the fastest of {repeat})" if repeat > 1 else "")
             + f"; its thread CPU time median {cm:.2f} ms, p95 {c95:.2f} ms, p99 {c99:.2f} ms, "
             f"max {cmx:.2f} ms (not inflated by other processes on a loaded host)")

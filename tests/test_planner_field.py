@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from tavn_gen import binding, codegen, reference
-from tavn_gen.bench_planner import random_problems
+from tavn_gen.bench_planner import outcome, random_problems
 from tavn_gen.config import load_config
 from tavn_gen.planner import solve_ovs
 from tavn_gen.rotations import wrap_angle
@@ -64,3 +64,20 @@ def test_field_problems_c_solves_what_ipopt_solves(vehicle):
         _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
         solved += 1
     assert solved >= N_PROBLEMS // 2   # the seed's problems are mostly solvable
+
+
+@pytest.mark.parametrize("ref_ok, ref_f, status, f, expected", [
+    (True, 1000.0, binding.OK, 1000.5, "same"),             # 0.05 % apart
+    (True, 1000.0, binding.OK, 990.0, "lower"),
+    (True, 1000.0, binding.OK, 1002.0, "higher"),            # 0.2 % above
+    (True, 1000.0, binding.PLANNER_CUT_SHORT, 1000.9, "only_c_cut_short_at_optimum"),
+    (True, 1000.0, binding.PLANNER_CUT_SHORT, 1001.1, "only_c_failed"),
+    (True, 1000.0, binding.PLANNER_CUT_SHORT_FALLBACK, 1000.0, "only_c_failed"),
+    (True, 1000.0, 7, 1000.0, "only_c_failed"),               # line search: no plan kept
+    (False, 1000.0, binding.OK, 1000.0, "only_ipopt_failed"),
+    (False, 1000.0, binding.PLANNER_CUT_SHORT, 1000.0, "both_failed"),
+])
+def test_bench_outcome_classifies_against_ipopt(ref_ok, ref_f, status, f, expected):
+    """The bench's classification (bench_planner.outcome): a cut-short C solve counts as a
+    failure, set apart only when its stored best feasible iterate is at IPOPT's optimum."""
+    assert outcome(ref_ok, ref_f, status, f) == expected
