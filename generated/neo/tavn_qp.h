@@ -171,6 +171,13 @@ int tavn_qp_factor(tavn_qp *qp, tavn_qp_stage *st);
 int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0);
 /* tavn_qp_factor + tavn_qp_solve_factored. */
 int tavn_qp_solve(tavn_qp *qp, tavn_qp_stage *st, const double *dx0);
+/* One solve for the stages' act[] as given (factorisation, forward pass, multipliers; no
+ * active-set iterations, no state rows): TAVN_OK when that set is the QP's (no free input
+ * outside its box, no clamped one's multiplier of the wrong sign), TAVN_QP_MAX_ITER when
+ * it is not (the solution of that set is left in st), TAVN_QP_SINGULAR when the Hessian
+ * is not positive definite on the free inputs.  With an active set from an earlier QP
+ * this is the equality-constrained step of an SQP whose active set has settled. */
+int tavn_qp_solve_active(tavn_qp *qp, tavn_qp_stage *st, const double *dx0);
 /* Objective value of the stages' current (dx, du). */
 double tavn_qp_objective(const tavn_qp *qp, const tavn_qp_stage *st);
 

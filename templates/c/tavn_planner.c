@@ -430,24 +430,6 @@ static double defects_evaluated(double (*X)[NX], double (*F)[NX], double *dmax)
     return tavn_finite(s) ? s : HUGE_VAL;
 }
 
-/* l1 norm of the dynamics defects of (X, U); the RK4 ends go to F. */
-static double defects(const tavn_planner *p, double (*X)[NX], double (*U)[NU], double (*F)[NX],
-                      double *dmax)
-{
-    int k, i;
-    double s = 0.0, d;
-    *dmax = 0.0;
-    for (k = 0; k < N; ++k) {
-        if (eval_step(X[k], U[k], p->f_ext, p->h, F[k])) return HUGE_VAL;
-        for (i = 0; i < NX; ++i) {
-            d = fabs(F[k][i] - X[k + 1][i]);
-            s += d;
-            if (d > *dmax) *dmax = d;
-        }
-    }
-    return tavn_finite(s) ? s : HUGE_VAL;
-}
-
 /* l1 norm and max of x_N - x_goal. */
 static double terminal_gap(const tavn_planner *p, const double *xN, double *gmax)
 {
@@ -624,18 +606,33 @@ static int over_budget(const tavn_planner *p, int it, int budget)
            && !(p->clock(p->clock_ctx) - p->t_start < p->deadline_us);
 }
 
-/* The line-search trial x + alpha dx, u + alpha du (u clamped into its box) into xt, ut. */
-static void trial_point(tavn_planner *p, const double *x0, double alpha)
+/* The line-search trial into xt, ut, its RK4 ends into fx: a closed-loop rollout of the
+ * step, u_t = u + alpha du + K (x_t - x - alpha dx) (clamped into its box) and
+ * x_t' = RK4(x_t, u_t) - (1 - alpha) b, with the QP's Riccati gains K: its defects are
+ * exactly (1 - alpha) times the iterate's, so the dynamics add no curvature to the merit
+ * (only the last one, into the fixed x_N, is nonlinear); to first order in alpha it is
+ * the linear trial x + alpha dx for any K. */
+static int trial_point(tavn_planner *p, const double *x0, double alpha)
 {
-    int k, i;
-    for (k = 0; k <= N; ++k) {
-        for (i = 0; i < NX; ++i) p->xt[k][i] = p->x[k][i] + alpha * p->st[k].dx[i];
-        if (k < N)
-            for (i = 0; i < NU; ++i)
-                p->ut[k][i] = tavn_clampd(p->u[k][i] + alpha * p->st[k].du[i],
-                                          tavn_planner_u_min[i], tavn_planner_u_max[i]);
-    }
+    int k, i, j;
     for (i = 0; i < NX; ++i) p->xt[0][i] = x0[i];
+    for (k = 0; k < N; ++k) {
+        const tavn_qp_stage *c = &p->st[k];
+        double e[NX];
+        for (j = 0; j < NX; ++j) e[j] = p->xt[k][j] - p->x[k][j] - alpha * c->dx[j];
+        for (i = 0; i < NU; ++i) {
+            double v = p->u[k][i] + alpha * c->du[i];
+            for (j = 0; j < NX; ++j) v += c->K[i + NU * j] * e[j];
+            p->ut[k][i] = tavn_clampd(v, tavn_planner_u_min[i], tavn_planner_u_max[i]);
+        }
+        if (eval_step(p->xt[k], p->ut[k], p->f_ext, p->h, p->fx[k])) return TAVN_MODEL_ERROR;
+        if (k + 1 < N) {
+            for (i = 0; i < NX; ++i) p->xt[k + 1][i] = p->fx[k][i] - (1.0 - alpha) * c->b[i];
+            if (!tavn_finite_vec(p->xt[k + 1], NX)) return TAVN_NONFINITE_RESULT;
+        }
+    }
+    for (i = 0; i < NX; ++i) p->xt[N][i] = p->x[N][i] + alpha * p->st[N].dx[i];
+    return TAVN_OK;
 }
 
 static int armijo(double phi, double phi0, double alpha, double D)
@@ -673,7 +670,7 @@ static int descent(const tavn_planner *p)
 static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
-    int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0;
+    int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
@@ -692,9 +689,29 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
         tavn_qp_set_terminal(&p->qp, c);
         terminal_weight(p, c, newton ? NEWTON_TERMINAL_WEIGHT : 0.0);
-        s = tavn_qp_solve(&p->qp, p->st, zero);
-        p->qp_iter += p->qp.iter;
-        if (newton) {
+        eqp = 0;
+        if (newton && p->theta < 1.0 && it > 0 && NSC == 0) {
+            /* the blend is in use: first the exact Newton step on the last QP's active
+             * set, taken when that set is this QP's too (tavn_qp_solve_active) and the
+             * step descends.  Where the exact Hessian is indefinite only off the free
+             * inputs (large image residuals, many inputs at their bounds) the full QP
+             * has no convex model, but near the solution this step converges as Newton */
+            double th = p->theta;
+            p->theta = 1.0;
+            if ((s = linearize(p, 1, 1)) != 0) return s;
+            terminal_weight(p, c, NEWTON_TERMINAL_WEIGHT);
+            s = tavn_qp_solve_active(&p->qp, p->st, zero);
+            p->qp_iter += 1;
+            eqp = s == TAVN_OK && descent(p);
+            p->theta = th;
+            if (!eqp) {
+                if ((s = linearize(p, 1, 1)) != 0) return s;
+                terminal_weight(p, c, NEWTON_TERMINAL_WEIGHT);
+            }
+        }
+        s = eqp ? TAVN_OK : tavn_qp_solve(&p->qp, p->st, zero);
+        if (!eqp) p->qp_iter += p->qp.iter;
+        if (newton && !eqp) {
             /* a Newton QP that is not convex on the reduced space (a Riccati pivot
              * fails) or whose step does not descend: the Hessian moves towards the
              * Gauss-Newton one, H = H_GN + theta (H_exact - H_GN), theta quartered
@@ -781,8 +798,9 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         for (ls = 0; ls < MAX_BACKTRACK; ++ls, alpha *= 0.5) {
             double ft = HUGE_VAL, dt_l1 = HUGE_VAL, dt_max;
             int ok = 1;
-            trial_point(p, x0, alpha);
-            if (ls == 0) {
+            if (trial_point(p, x0, alpha)) {
+                have = -1;   /* rejected: the rollout left the model's domain */
+            } else if (ls == 0) {
                 /* the full step: evaluate the model there as the next linearisation needs
                  * it (Newton Hessians with this QP's multipliers if it will use them) */
                 int nx_newton = !precheck && (newton || kkt <= switch_at * (1.0 + gmax));
@@ -792,7 +810,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                      * (RK4 ends, residuals) and the Newton evaluation, which
                      * recomputes the same merit, is made only when it accepts */
                     ft = objective(p, p->xt, p->ut);
-                    dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects(p, p->xt, p->ut, p->fx, &dt_max);
+                    dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects_evaluated(p->xt, p->fx, &dt_max);
                     if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
                     ok = dt_l1 != HUGE_VAL && armijo(ft + p->mu * dt_l1, phi0, alpha, D);
                 }
@@ -812,7 +830,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             } else {
                 have = -1;
                 ft = objective(p, p->xt, p->ut);
-                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects(p, p->xt, p->ut, p->fx, &dt_max);
+                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects_evaluated(p->xt, p->fx, &dt_max);
                 if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
             }
             phi = dt_l1 == HUGE_VAL ? HUGE_VAL : ft + p->mu * dt_l1;

@@ -1670,6 +1670,37 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     return s;
 }
 
+/* The stages' act[] is the QP's active set at the current solution: every free input
+ * inside its box and every clamped one's multiplier of the right sign (to BOUND_TOL).
+ * The test needs no diagonal of R (update_active's does), so it holds for a Hessian
+ * that is indefinite off the free inputs. */
+static int active_set_optimal(const tavn_qp *qp, const tavn_qp_stage *st)
+{
+    int k, a;
+    for (k = 0; k < qp->N; ++k)
+        for (a = 0; a < NU; ++a) {
+            const tavn_qp_stage *c = &st[k];
+            if (c->act[a] == 0 ? c->du[a] < c->lb[a] - BOUND_TOL || c->du[a] > c->ub[a] + BOUND_TOL
+                               : c->act[a] * c->g[a] > BOUND_TOL)
+                return 0;
+        }
+    return 1;
+}
+
+int tavn_qp_solve_active(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
+{
+    int s;
+    if (!qp || !st || !dx0) return TAVN_ERR_NULL;
+    if (!finite_vec(dx0, NX)) return TAVN_ERR_NONFINITE_INPUT;
+    if (qp->nsc > 0) return TAVN_ERR_ARGUMENT;
+    qp->iter = 0;
+    qp->fallback = 0;
+    if ((s = factor(qp, st)) != 0) return s;
+    solve_fixed(qp, st, dx0);
+    if ((s = check_solution(qp, st)) != 0) return s;
+    return active_set_optimal(qp, st) ? TAVN_OK : TAVN_QP_MAX_ITER;
+}
+
 int tavn_qp_solve(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 {
     int s;
