@@ -300,7 +300,7 @@ class QP:
             raise RuntimeError("ctypes layout of the QP structs does not match the library")
         self.st = (Stage * (N + 1))()
         self.h = Header()
-        for name in ("setup", "set_terminal", "factor", "solve_factored", "solve"):
+        for name in ("setup", "set_terminal", "factor", "solve_factored", "solve", "solve_active"):
             getattr(self.L.lib, f"{self.L.prefix}_qp_{name}").restype = ctypes.c_int
         self.L.check("qp_setup", self.L.fn("qp_setup")(ctypes.byref(self.h), N, max_iter))
 
@@ -387,6 +387,21 @@ class QP:
         s = self.L.fn("qp_solve")(ctypes.byref(self.h), self.st, _ptr(x))
         if s < 0:
             self.L.check("qp_solve", s)
+        return s
+
+    def solve_active(self, dx0, act) -> int:
+        """One solve for the given active set ``act`` ((N, nu) of -1 at lb, 0 free, +1 at
+        ub), no active-set iterations: 0 when it is the QP's set, 1 (TAVN_QP_MAX_ITER)
+        when it is not, 2 when the Hessian is not positive definite on the free inputs."""
+        a = np.asarray(act, int).reshape(self.N, self.nu)
+        if not np.isin(a, (-1, 0, 1)).all():
+            raise ValueError("act: entries must be -1, 0 or 1")
+        for k in range(self.N):
+            self.st[k].act[:] = a[k].tolist()
+        x = _vec(dx0, self.nx, "dx0")
+        s = self.L.fn("qp_solve_active")(ctypes.byref(self.h), self.st, _ptr(x))
+        if s < 0:
+            self.L.check("qp_solve_active", s)
         return s
 
     def solution(self):

@@ -315,3 +315,87 @@ def test_terminal_with_many_active_bounds(lib, seed):
     assert sol["fallback"] == 3
     assert np.abs(sol["dx"][N] - x).max() <= 1e-8 * (1.0 + np.abs(x).max())
     assert check_kkt(sol, st, N, dx0, terminal=x) >= 20
+
+
+def _fixed_of(act, st, N):
+    return {(k, i): (st[k]["lb"][i] if act[k, i] < 0 else st[k]["ub"][i])
+            for k in range(N) for i in range(NU) if act[k, i]}
+
+
+def _set_is_optimal(st, N, act, du, gfix, tol=1e-9):
+    """The reference's verdict on an active set: free inputs inside the box, clamped ones'
+    multipliers of the right sign (g > 0 at lb, g < 0 at ub)."""
+    for k in range(N):
+        for i in range(NU):
+            if act[k, i] == 0 and not (st[k]["lb"][i] - tol <= du[k, i] <= st[k]["ub"][i] + tol):
+                return False
+            if act[k, i] and act[k, i] * gfix[(k, i)] > tol:
+                return False
+    return True
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_solve_active_with_the_optimal_set(lib, seed):
+    """tavn_qp_solve_active given the active set of a full solve: status 0 and the dense KKT
+    solution of that set (with and without the terminal constraint)."""
+    rng = np.random.default_rng(500 + seed)
+    N = 12
+    st = random_lq(rng, N, bound_scale=0.4)
+    dx0 = rng.normal(size=NX)
+    terminal = reachable_target(rng, st, N, dx0) if seed % 2 else None
+    qp = binding.QP(lib, N, max_iter=60)
+    load(qp, st)
+    if terminal is not None:
+        qp.set_terminal(terminal)
+    assert qp.solve(dx0) == 0
+    act = qp.solution()["act"].copy()
+    assert np.count_nonzero(act) > 0
+    other = binding.QP(lib, N, max_iter=60)
+    load(other, st)
+    if terminal is not None:
+        other.set_terminal(terminal)
+    assert other.solve_active(dx0, act) == 0
+    check_kkt(other.solution(), st, N, dx0, terminal=terminal)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_solve_active_judges_other_sets_like_the_dense_kkt(lib, seed):
+    """A perturbed active set, and a Hessian made indefinite on the clamped inputs: the
+    returned step is the dense KKT solution of the given set, and status 0 exactly when
+    NumPy finds that set optimal (else 1)."""
+    rng = np.random.default_rng(600 + seed)
+    N = 10
+    st = random_lq(rng, N, bound_scale=0.4)
+    dx0 = rng.normal(size=NX)
+    qp = binding.QP(lib, N, max_iter=60)
+    load(qp, st)
+    assert qp.solve(dx0) == 0
+    act = qp.solution()["act"].copy()
+    clamped = np.argwhere(act != 0)
+    if seed % 2:   # indefinite on the clamped inputs (the Riccati factors the free ones)
+        for k, i in clamped:
+            st[k]["R"][i, i] = -3.0
+    else:          # a wrong set: one clamped input freed, one free input clamped
+        k, i = clamped[rng.integers(len(clamped))]
+        act[k, i] = 0
+        k, i = np.argwhere(act == 0)[rng.integers(np.count_nonzero(act == 0))]
+        act[k, i] = 1
+    other = binding.QP(lib, N, max_iter=60)
+    load(other, st)
+    status = other.solve_active(dx0, act)
+    dx, du, gfix = dense_kkt(st, N, dx0, _fixed_of(act, st, N))
+    sol = other.solution()
+    assert np.abs(sol["du"] - du).max() <= 1e-8 * (1.0 + np.abs(du).max())
+    assert np.abs(sol["dx"] - dx).max() <= 1e-8 * (1.0 + np.abs(dx).max())
+    assert status == (0 if _set_is_optimal(st, N, act, du, gfix) else 1)
+    assert np.array_equal(sol["act"], act)   # the given set is kept
+
+
+def test_solve_active_rejects_bad_input(lib):
+    qp = binding.QP(lib, 4, max_iter=10)
+    load(qp, random_lq(np.random.default_rng(0), 4, bound_scale=0.5))
+    with pytest.raises(ValueError, match="act"):
+        qp.solve_active(np.zeros(NX), np.full((4, NU), 2))
+    with pytest.raises(binding.TrackerError) as e:
+        qp.solve_active(np.full(NX, np.nan), np.zeros((4, NU)))
+    assert e.value.status == binding.ERR_NONFINITE_INPUT
