@@ -670,7 +670,7 @@ static int descent(const tavn_planner *p)
 static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
-    int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp;
+    int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
@@ -682,7 +682,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             p->objective = f;
             return TAVN_PLANNER_CUT_SHORT;
         }
-        if (newton && it > 0)   /* the Newton Hessian's weight recovers after a step */
+        if (newton && it > 0 && grow)   /* the Newton Hessian's weight recovers after a full step */
             p->theta = p->theta > 0.0 ? (p->theta < 0.25 ? 4.0 * p->theta : 1.0) : THETA_MIN;
         if ((s = linearize(p, newton, have == newton)) != 0) return s;
         have = -1;
@@ -876,6 +876,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             }
         }
         if (done) break;
+        grow = ls == 0;
         if (ls == MAX_BACKTRACK && polish) {
             polish = 0;
             newton = 1;
