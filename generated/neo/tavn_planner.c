@@ -447,28 +447,34 @@ static double terminal_gap(const tavn_planner *p, const double *xN, double *gmax
 #define EVAL_GN 0      /* RK4 ends, A, B, image residual and Jacobian */
 #define EVAL_NEWTON 1  /* and the Lagrangian Hessian blocks */
 #define EVAL_KKT 2     /* RK4 ends, residuals and the KKT test's gradients only */
+#define EVAL_STEP 3    /* RK4 ends only */
 
 /* The model at (X, U) for every stage: RK4 ends (p->fx) and image residuals (p->res) in
  * every mode; EVAL_GN/NEWTON: A, B (into the QP stages) and ∂r/∂x, NEWTON also the
  * Lagrangian Hessian blocks with the multipliers L[k+1]; EVAL_KKT: (A, B)ᵀL[k+1] and Jᵀr.
  * The line search evaluates its first (full-step) trial this way, so an accepted full
  * step needs no new model evaluation in the next linearisation. */
+static int eval_stage(tavn_planner *p, int k, const double *x, const double *u, int mode,
+                      double (*L)[NX])
+{
+    tavn_qp_stage *c = &p->st[k];
+    if (mode == EVAL_NEWTON)
+        return eval_newton(x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
+                           p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
+    if (mode == EVAL_KKT)
+        return eval_kkt(x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k], p->gdyn[k],
+                        p->gimg[k], p->res[k]);
+    if (mode == EVAL_GN)
+        return eval_gn(x, u, p->f_ext, p->h, p->target, p->fx[k], c->A, c->B, p->res[k], p->jac[k]);
+    return eval_step(x, u, p->f_ext, p->h, p->fx[k]);
+}
+
 static int evaluate(tavn_planner *p, double (*X)[NX], double (*U)[NU], int mode,
                     double (*L)[NX])
 {
     int k, s;
-    for (k = 0; k < N; ++k) {
-        tavn_qp_stage *c = &p->st[k];
-        if (mode == EVAL_NEWTON)
-            s = eval_newton(X[k], U[k], p->f_ext, p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
-                            p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
-        else if (mode == EVAL_KKT)
-            s = eval_kkt(X[k], U[k], p->f_ext, p->h, L[k + 1], p->target, p->fx[k], p->gdyn[k],
-                         p->gimg[k], p->res[k]);
-        else
-            s = eval_gn(X[k], U[k], p->f_ext, p->h, p->target, p->fx[k], c->A, c->B, p->res[k], p->jac[k]);
-        if (s) return s;
-    }
+    for (k = 0; k < N; ++k)
+        if ((s = eval_stage(p, k, X[k], U[k], mode, L)) != 0) return s;
     return TAVN_OK;
 }
 
@@ -606,33 +612,46 @@ static int over_budget(const tavn_planner *p, int it, int budget)
            && !(p->clock(p->clock_ctx) - p->t_start < p->deadline_us);
 }
 
-/* The line-search trial into xt, ut, its RK4 ends into fx: a closed-loop rollout of the
+/* The line-search trial into xt, ut, the model evaluated there in mode (EVAL_*; the RK4
+ * ends into fx in every mode) as evaluate does: a closed-loop rollout of the
  * step, u_t = u + alpha du + K (x_t - x - alpha dx) (clamped into its box) and
  * x_t' = RK4(x_t, u_t) - (1 - alpha) b, with the QP's Riccati gains K: its defects are
  * exactly (1 - alpha) times the iterate's, so the dynamics add no curvature to the merit
  * (only the last one, into the fixed x_N, is nonlinear); to first order in alpha it is
  * the linear trial x + alpha dx for any K. */
-static int trial_point(tavn_planner *p, const double *x0, double alpha)
+static int trial_point(tavn_planner *p, const double *x0, double alpha, int mode, int roll)
 {
     int k, i, j;
     for (i = 0; i < NX; ++i) p->xt[0][i] = x0[i];
     for (k = 0; k < N; ++k) {
         const tavn_qp_stage *c = &p->st[k];
         double e[NX];
-        for (j = 0; j < NX; ++j) e[j] = p->xt[k][j] - p->x[k][j] - alpha * c->dx[j];
+        for (j = 0; j < NX; ++j) e[j] = roll ? p->xt[k][j] - p->x[k][j] - alpha * c->dx[j] : 0.0;
         for (i = 0; i < NU; ++i) {
             double v = p->u[k][i] + alpha * c->du[i];
             for (j = 0; j < NX; ++j) v += c->K[i + NU * j] * e[j];
             p->ut[k][i] = tavn_clampd(v, tavn_planner_u_min[i], tavn_planner_u_max[i]);
         }
-        if (eval_step(p->xt[k], p->ut[k], p->f_ext, p->h, p->fx[k])) return TAVN_MODEL_ERROR;
+        if (eval_stage(p, k, p->xt[k], p->ut[k], mode, p->lamt)) return TAVN_MODEL_ERROR;
         if (k + 1 < N) {
-            for (i = 0; i < NX; ++i) p->xt[k + 1][i] = p->fx[k][i] - (1.0 - alpha) * c->b[i];
+            for (i = 0; i < NX; ++i)
+                p->xt[k + 1][i] = roll ? p->fx[k][i] - (1.0 - alpha) * c->b[i]
+                                       : p->x[k + 1][i] + alpha * p->st[k + 1].dx[i];
             if (!tavn_finite_vec(p->xt[k + 1], NX)) return TAVN_NONFINITE_RESULT;
         }
     }
     for (i = 0; i < NX; ++i) p->xt[N][i] = p->x[N][i] + alpha * p->st[N].dx[i];
     return TAVN_OK;
+}
+
+/* l1 dynamics defects plus terminal gap of the trial (xt, its RK4 ends in fx). */
+static double trial_infeasibility(tavn_planner *p, double *dmax)
+{
+    double t, d = defects_evaluated(p->xt, p->fx, dmax);
+    if (d == HUGE_VAL) return d;
+    d += terminal_gap(p, p->xt[N], &t);
+    if (t > *dmax) *dmax = t;
+    return d;
 }
 
 static int armijo(double phi, double phi0, double alpha, double D)
@@ -795,43 +814,43 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         D -= p->mu * dl1;
         phi0 = f + p->mu * dl1;
         alpha = 1.0;
-        for (ls = 0; ls < MAX_BACKTRACK; ++ls, alpha *= 0.5) {
+        /* trial 0: the linear full step x + dx (the model evaluated there for the next
+         * linearisation); when the merit rejects it, trial 1 rolls the full step out in
+         * closed loop (trial_point) and the backtracking rolls out every shorter one */
+        for (ls = 0; ls < MAX_BACKTRACK + 1; ++ls, alpha = ls <= 1 ? 1.0 : 0.5 * alpha) {
             double ft = HUGE_VAL, dt_l1 = HUGE_VAL, dt_max;
-            int ok = 1;
-            if (trial_point(p, x0, alpha)) {
-                have = -1;   /* rejected: the rollout left the model's domain */
-            } else if (ls == 0) {
-                /* the full step: evaluate the model there as the next linearisation needs
-                 * it (Newton Hessians with this QP's multipliers if it will use them) */
-                int nx_newton = !precheck && (newton || kkt <= switch_at * (1.0 + gmax));
-                if (nx_newton && !newton && !polish) {
-                    /* the switch to Newton steps: the Gauss-Newton full step is often
-                     * rejected there, so the merit is tested first with the plain model
-                     * (RK4 ends, residuals) and the Newton evaluation, which
-                     * recomputes the same merit, is made only when it accepts */
-                    ft = objective(p, p->xt, p->ut);
-                    dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects_evaluated(p->xt, p->fx, &dt_max);
-                    if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
-                    ok = dt_l1 != HUGE_VAL && armijo(ft + p->mu * dt_l1, phi0, alpha, D);
-                }
-                if (ok) {
-                    int mode = precheck ? EVAL_KKT : nx_newton ? EVAL_NEWTON : EVAL_GN;
-                    for (k = 0; k <= N; ++k)
-                        for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
-                    if (evaluate(p, p->xt, p->ut, mode, p->lamt)) {
+            int ok;
+            /* the full step: the model is evaluated there as the next linearisation
+             * needs it (Newton Hessians with this QP's multipliers if it will use them) */
+            int nx_newton = ls == 0 && !precheck && (newton || kkt <= switch_at * (1.0 + gmax));
+            /* the switch to Newton steps: the Gauss-Newton full step is often rejected
+             * there, so the merit is tested first with the plain model (RK4 ends,
+             * residuals) and the Newton evaluation, which recomputes the same merit, is
+             * made only when it accepts */
+            int pretest = nx_newton && !newton && !polish;
+            int mode = ls > 0 || pretest ? EVAL_STEP
+                       : precheck ? EVAL_KKT : nx_newton ? EVAL_NEWTON : EVAL_GN;
+            for (k = 0; k <= N; ++k)
+                for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
+            have = -1;
+            if (trial_point(p, x0, alpha, mode, ls > 0)) {
+                ft = dt_l1 = HUGE_VAL;   /* rejected: the rollout left the model's domain */
+            } else if (mode == EVAL_STEP) {
+                ft = objective(p, p->xt, p->ut);
+                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
+                if (pretest && dt_l1 != HUGE_VAL && armijo(ft + p->mu * dt_l1, phi0, alpha, D)) {
+                    if (evaluate(p, p->xt, p->ut, EVAL_NEWTON, p->lamt)) {
                         ft = dt_l1 = HUGE_VAL;
                     } else {
                         ft = objective_evaluated(p, p->xt, p->ut);
-                        dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects_evaluated(p->xt, p->fx, &dt_max);
-                        if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
+                        dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
+                        have = 1;
                     }
-                    have = precheck ? -1 : nx_newton;
                 }
             } else {
-                have = -1;
-                ft = objective(p, p->xt, p->ut);
-                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : defects_evaluated(p->xt, p->fx, &dt_max);
-                if (dt_l1 != HUGE_VAL) dt_l1 += terminal_gap(p, p->xt[N], &dt_max);
+                ft = objective_evaluated(p, p->xt, p->ut);
+                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
+                have = precheck ? -1 : nx_newton;
             }
             phi = dt_l1 == HUGE_VAL ? HUGE_VAL : ft + p->mu * dt_l1;
             ok = phi != HUGE_VAL && (armijo(phi, phi0, alpha, D)
@@ -848,7 +867,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                     memcpy(p->ub, p->u, sizeof p->ub);
                     p->fb = f;
                 }
-                if (precheck && alpha == 1.0) {
+                if (precheck && ls == 0) {
                     double g2, d2, t2, k2 = kkt_at(p, p->x, p->u, p->lam, &g2);
                     defects_evaluated(p->x, p->fx, &d2);
                     terminal_gap(p, p->x[N], &t2);
@@ -876,18 +895,18 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             }
         }
         if (done) break;
-        grow = ls == 0;
-        if (ls == MAX_BACKTRACK && polish) {
+        grow = alpha == 1.0;
+        if (ls == MAX_BACKTRACK + 1 && polish) {
             polish = 0;
             newton = 1;
             continue;
         }
-        if (ls == MAX_BACKTRACK && newton) {
+        if (ls == MAX_BACKTRACK + 1 && newton) {
             newton = 0;
             switch_at *= 0.1;
             continue;
         }
-        if (ls == MAX_BACKTRACK) {
+        if (ls == MAX_BACKTRACK + 1) {
             p->iter = p->iter0 + it + 1;
             p->objective = f;
             return TAVN_PLANNER_LINESEARCH;
