@@ -6,9 +6,14 @@
  *
  * Method: SQP, a first Gauss-Newton step (the image term is a least-squares residual),
  * then Newton steps with the Lagrangian Hessian blended towards the Gauss-Newton one,
- * H_GN + theta (H - H_GN), where it is not convex or its step does not descend, each QP solved by the Riccati active-set solver of tavn_qp with its
- * exact terminal equality, globalised by a backtracking line search on the l1 merit
- * function f + mu*|defects|_1.  Warm start: the previous solution (after a solve or
+ * H_GN + theta (H - H_GN), where it is not convex or its step does not descend (and,
+ * while it is blended, first the exact Newton step on the last QP's active set,
+ * tavn_qp_solve_active, taken when that set is still the QP's and the step descends),
+ * each QP solved by the Riccati active-set solver of tavn_qp with its exact terminal
+ * equality, globalised by a backtracking line search on the l1 merit function
+ * f + mu*|defects|_1: the linear full step first, then the step rolled out in closed loop
+ * with the QP's Riccati gains (x' = RK4(x, u) - (1 - alpha) b: the defects shrink
+ * exactly) for the full and every shorter step.  Warm start: the previous solution (after a solve or
  * tavn_planner_set_guess), else the cold start (tavn_planner_cold_start); after a
  * converged solve also its multipliers, and the next solve takes Newton steps from its
  * first iteration.

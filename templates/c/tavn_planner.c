@@ -689,7 +689,7 @@ static int descent(const tavn_planner *p)
 static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
-    int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1;
+    int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
@@ -827,9 +827,11 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
              * there, so the merit is tested first with the plain model (RK4 ends,
              * residuals) and the Newton evaluation, which recomputes the same merit, is
              * made only when it accepts */
-            int pretest = nx_newton && !newton && !polish;
-            int mode = ls > 0 || pretest ? EVAL_STEP
-                       : precheck ? EVAL_KKT : nx_newton ? EVAL_NEWTON : EVAL_GN;
+            int full = precheck ? EVAL_KKT : nx_newton ? EVAL_NEWTON : EVAL_GN;
+            /* (and when the last linear full step was rejected, as it is again and again
+             * where the rollout carries the iteration: its evaluation is then saved) */
+            int pretest = ls == 0 && ((nx_newton && !newton && !polish) || !linear_ok);
+            int mode = ls > 0 || pretest ? EVAL_STEP : full;
             for (k = 0; k <= N; ++k)
                 for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
             have = -1;
@@ -839,12 +841,12 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                 ft = objective(p, p->xt, p->ut);
                 dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
                 if (pretest && dt_l1 != HUGE_VAL && armijo(ft + p->mu * dt_l1, phi0, alpha, D)) {
-                    if (evaluate(p, p->xt, p->ut, EVAL_NEWTON, p->lamt)) {
+                    if (evaluate(p, p->xt, p->ut, full, p->lamt)) {
                         ft = dt_l1 = HUGE_VAL;
                     } else {
                         ft = objective_evaluated(p, p->xt, p->ut);
                         dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
-                        have = 1;
+                        have = precheck ? -1 : nx_newton;
                     }
                 }
             } else {
@@ -896,6 +898,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (done) break;
         grow = alpha == 1.0;
+        linear_ok = ls == 0;
         if (ls == MAX_BACKTRACK + 1 && polish) {
             polish = 0;
             newton = 1;
