@@ -66,6 +66,30 @@ def test_field_problems_c_solves_what_ipopt_solves(vehicle):
     assert solved >= N_PROBLEMS // 2   # the seed's problems are mostly solvable
 
 
+# Field problems (seed 1 of `bench planner --random 200 --generator field`) that IPOPT
+# solves and the C planner failed before its Newton step on the settled active set and
+# its rollout line search (cut short after 150 SQP iterations: linear convergence with a
+# blended Hessian, or a line search crawling at steps of 1/16-1/32).
+FORMERLY_FAILED = {
+    "neo": (49, 56, 60, 72, 94, 123, 136, 147, 148, 153),
+    "quad": (25, 43, 60, 72, 94, 98, 107, 121, 123, 155),
+    "light": (17, 50, 56, 59, 60, 94, 99, 110, 123, 141, 148, 155, 167, 171, 179, 186),
+}
+
+
+def test_field_problems_c_used_to_fail(vehicle):
+    """Each formerly failing problem: IPOPT solves it and the cold C solve converges to a
+    KKT point of the same NLP no worse than IPOPT's (as above)."""
+    cfg, planner = vehicle
+    cases = random_problems(cfg, 200, seed=1, generator="field")
+    for i in FORMERLY_FAILED[cfg.name]:
+        x0, xg, P, t_f = cases[i]
+        ref = solve_ovs(cfg, x0, xg, P, t_f)
+        assert ref.success, f"problem {i}: IPOPT {ref.status}"
+        planner.reset()
+        _is_kkt_point_no_worse_than_ipopt(cfg, planner.solve(x0, xg, P, t_f), ref, x0, xg)
+
+
 @pytest.mark.parametrize("ref_ok, ref_f, status, f, expected", [
     (True, 1000.0, binding.OK, 1000.5, "same"),             # 0.05 % apart
     (True, 1000.0, binding.OK, 990.0, "lower"),
