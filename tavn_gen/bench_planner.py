@@ -215,8 +215,8 @@ def _robustness(cfg, pl, n: int, generator: str = "bench", repeat: int = 1):
             f"optimum lower {count['lower']}, higher {count['higher']}; only C failed {c_fail} "
             f"({cut} of them cut short by the budget at a feasible iterate within 0.1 % of "
             f"IPOPT's objective, the plan a flight flies), only IPOPT "
-            f"{count['only_ipopt_failed']}, both {count['both_failed']}; C cold median {m:.2f} ms, p95 {p95:.2f} ms, p99 {p99:.2f} ms, "
-            f"max {mx:.2f} ms" + (f" (each the fastest of {repeat})" if repeat > 1 else "")
+            f"{count['only_ipopt_failed']}, both {count['both_failed']}; C cold median "
+            f"{m:.2f} ms, p95 {p95:.2f} ms, p99 {p99:.2f} ms, max {mx:.2f} ms" + (f" (each the fastest of {repeat})" if repeat > 1 else "")
             + f"; its thread CPU time median {cm:.2f} ms, p95 {c95:.2f} ms, p99 {c99:.2f} ms, "
             f"max {cmx:.2f} ms (not inflated by other processes on a loaded host)")
 

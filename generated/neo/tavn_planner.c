@@ -613,12 +613,13 @@ static int over_budget(const tavn_planner *p, int it, int budget)
 }
 
 /* The line-search trial into xt, ut, the model evaluated there in mode (EVAL_*; the RK4
- * ends into fx in every mode) as evaluate does: a closed-loop rollout of the
+ * ends into fx in every mode) as evaluate does.  roll: a closed-loop rollout of the
  * step, u_t = u + alpha du + K (x_t - x - alpha dx) (clamped into its box) and
  * x_t' = RK4(x_t, u_t) - (1 - alpha) b, with the QP's Riccati gains K: its defects are
  * exactly (1 - alpha) times the iterate's, so the dynamics add no curvature to the merit
  * (only the last one, into the fixed x_N, is nonlinear); to first order in alpha it is
- * the linear trial x + alpha dx for any K. */
+ * the linear trial for any K.  Else the linear trial x + alpha dx, u + alpha du (u
+ * clamped). */
 static int trial_point(tavn_planner *p, const double *x0, double alpha, int mode, int roll)
 {
     int k, i, j;
