@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import re
 import subprocess
 import tempfile
@@ -330,17 +331,36 @@ def _onboard_context(cfg: Config) -> dict:
             "drag_kd": repr(float(cfg.model.drag_kd))}
 
 
+def _write_if_changed(path: Path, data: bytes):
+    """Replace ``path`` by ``data`` through a temporary file in the same folder, so that an
+    interrupted write leaves the old file or the new one, never a truncated one."""
+    if path.is_file() and path.read_bytes() == data:
+        return
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def generate(cfg: Config, out: str | Path) -> BuildResult:
-    """Write the generated folder (only files whose content changed are rewritten)."""
+    """Write the generated folder (only files whose content changed are rewritten).  An
+    outdated manifest is removed first and the new one written last, so a folder with a
+    manifest holds exactly the sources it names (``flight._built_for`` trusts it), even
+    after an interrupted generate."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = render(cfg)
-    for name, text in sorted(files.items()):
-        path = out / name
-        data = text.encode()
-        if not path.is_file() or path.read_bytes() != data:
-            path.write_bytes(data)
-    return BuildResult(out, tuple(sorted(files)), json.loads(files[f"{cfg.prefix}_manifest.json"]))
+    manifest = f"{cfg.prefix}_manifest.json"
+    man_path = out / manifest
+    if man_path.is_file() and man_path.read_bytes() != files[manifest].encode():
+        man_path.unlink()
+    for name in sorted(files, key=lambda n: (n == manifest, n)):
+        _write_if_changed(out / name, files[name].encode())
+    return BuildResult(out, tuple(sorted(files)), json.loads(files[manifest]))
 
 
 def compile_library(out: str | Path, jobs: int = 2, env: dict | None = None,

@@ -285,3 +285,33 @@ def test_a_build_of_another_generator_is_not_reused(neo_build, tmp_path, cfg):
     (old / "tavn_manifest.json").write_text(json.dumps(man))
     assert not _built_for(old, cfg)
     assert generator_hash()[:8] in cache_dir(cfg).name
+
+
+def test_interrupted_generate_leaves_no_manifest(tmp_path, cfg, monkeypatch):
+    """A generate that fails mid-way (here: replacing the config header) leaves no
+    manifest, so the folder does not pass for built; no temporary file is left; the next
+    generate completes it to the same bytes as a fresh one."""
+    from tavn_gen import flight
+    out = tmp_path / "gen"
+    codegen.generate(cfg, out)
+    d = default_dict()
+    d["planner"]["N"] = cfg.planner.N + 1
+    other = from_dict(d, "test")
+    real = codegen.os.replace
+
+    def failing(src, dst):
+        if Path(dst).name == f"{other.prefix}_config.h":
+            raise OSError("disk full")
+        real(src, dst)
+
+    monkeypatch.setattr(codegen.os, "replace", failing)
+    with pytest.raises(OSError, match="disk full"):
+        codegen.generate(other, out)
+    monkeypatch.setattr(codegen.os, "replace", real)
+    assert not list(out.glob("*_manifest.json"))
+    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != ".gitignore"]
+    assert not flight._built_for(out, cfg) and not flight._built_for(out, other)
+    codegen.generate(other, out)
+    codegen.generate(other, tmp_path / "fresh")
+    assert _files(out) == _files(tmp_path / "fresh")
+    assert flight._built_for(out, other)
