@@ -336,10 +336,12 @@ def _write_if_changed(path: Path, data: bytes):
     interrupted write leaves the old file or the new one, never a truncated one."""
     if path.is_file() and path.read_bytes() == data:
         return
+    mode = path.stat().st_mode & 0o777 if path.is_file() else 0o644
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+        os.chmod(tmp, mode)   # mkstemp's 0600 would make every generated file private
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

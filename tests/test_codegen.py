@@ -315,3 +315,5 @@ def test_interrupted_generate_leaves_no_manifest(tmp_path, cfg, monkeypatch):
     codegen.generate(other, tmp_path / "fresh")
     assert _files(out) == _files(tmp_path / "fresh")
     assert flight._built_for(out, other)
+    assert all(p.stat().st_mode & 0o777 == 0o644 for p in out.iterdir()
+               if p.is_file() and not p.name.endswith(BINARY))
