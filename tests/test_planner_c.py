@@ -10,6 +10,8 @@ from tavn_gen.planner import solve_ovs
 from tavn_gen.rotations import wrap_angle
 from tavn_gen.scenario import load_scenario
 
+from plan_checks import assert_feasible_plan
+
 pytestmark = pytest.mark.compiler
 
 
@@ -25,17 +27,7 @@ def _check_against_ipopt(cfg, sol, x0, xg, P, t_f, f_ext=None):
     assert sol.status == 0, sol.message
     assert abs(sol.objective - ref.objective) <= 1e-3 * abs(ref.objective)
     N = cfg.planner.N
-    h = t_f / N
-    # dynamics re-simulated with the independent NumPy RK4
-    defects = [np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], fe, h,
-                                    cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
-               for k in range(N)]
-    assert max(defects) <= 1e-8
-    xg_u = xg.copy()
-    xg_u[5] = x0[5] + wrap_angle(xg[5] - x0[5])
-    assert np.abs(sol.x[N] - xg_u).max() <= 1e-6
-    assert np.all(sol.x[0] == x0)
-    assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
+    xg_u = assert_feasible_plan(cfg, sol, x0, xg, t_f / N, fe)
     # the objective as reported equals the objective recomputed in NumPy
     Q, R = np.array(cfg.planner.Q), np.array(cfg.planner.R)
     f = 0.0

@@ -7,14 +7,14 @@ NLP: objective within 0.1 % of IPOPT's or lower, RK4 defects (re-simulated in Nu
 <= 1e-8, x_N at the goal to 1e-6, inputs inside the box.  The first 6 problems of the
 seed are used per config (IPOPT solves 4, 4 and 5 of them: 13 comparisons); `tavn-gen bench planner --random N
 --generator field --config C` runs the same comparison on N problems."""
-import numpy as np
 import pytest
 
-from tavn_gen import binding, codegen, reference
+from tavn_gen import binding, codegen
 from tavn_gen.bench_planner import outcome, random_problems
 from tavn_gen.config import load_config
 from tavn_gen.planner import solve_ovs
-from tavn_gen.rotations import wrap_angle
+
+from plan_checks import assert_feasible_plan
 
 pytestmark = pytest.mark.compiler
 
@@ -39,17 +39,7 @@ def vehicle(request, tmp_path_factory, neo_build):
 def _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg):
     assert sol.status == 0, sol.message
     assert sol.objective <= ref.objective + 1e-3 * abs(ref.objective)
-    N = cfg.planner.N
-    h = ref.trajectory.t[-1] / N
-    defects = [np.abs(reference.rk4(cfg, sol.x[k], sol.u[k], np.zeros(3), h,
-                                    cfg.planner.rk4_substeps) - sol.x[k + 1]).max()
-               for k in range(N)]
-    assert max(defects) <= 1e-8
-    xg_u = xg.copy()
-    xg_u[5] = x0[5] + wrap_angle(xg[5] - x0[5])
-    assert np.abs(sol.x[N] - xg_u).max() <= 1e-6
-    assert np.all(sol.x[0] == x0)
-    assert np.all(sol.u >= cfg.u_min) and np.all(sol.u <= cfg.u_max)
+    assert_feasible_plan(cfg, sol, x0, xg, ref.trajectory.t[-1] / cfg.planner.N)
 
 
 def test_field_problems_c_solves_what_ipopt_solves(vehicle):
