@@ -393,9 +393,12 @@ class QP:
         """One solve for the given active set ``act`` ((N, nu) of -1 at lb, 0 free, +1 at
         ub), no active-set iterations: 0 when it is the QP's set, 1 (TAVN_QP_MAX_ITER)
         when it is not, 2 when the Hessian is not positive definite on the free inputs."""
-        a = np.asarray(act, int).reshape(self.N, self.nu)
+        a = np.asarray(act)
+        if a.shape != (self.N, self.nu):
+            raise ValueError(f"act: shape {a.shape}, expected ({self.N}, {self.nu})")
         if not np.isin(a, (-1, 0, 1)).all():
             raise ValueError("act: entries must be -1, 0 or 1")
+        a = a.astype(int)
         for k in range(self.N):
             self.st[k].act[:] = a[k].tolist()
         x = _vec(dx0, self.nx, "dx0")

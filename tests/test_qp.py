@@ -396,6 +396,8 @@ def test_solve_active_rejects_bad_input(lib):
     load(qp, random_lq(np.random.default_rng(0), 4, bound_scale=0.5))
     with pytest.raises(ValueError, match="act"):
         qp.solve_active(np.zeros(NX), np.full((4, NU), 2))
+    with pytest.raises(ValueError, match=r"act: shape \(3, 4\), expected \(4, 4\)"):
+        qp.solve_active(np.zeros(NX), np.zeros((3, NU)))
     with pytest.raises(binding.TrackerError) as e:
         qp.solve_active(np.full(NX, np.nan), np.zeros((4, NU)))
     assert e.value.status == binding.ERR_NONFINITE_INPUT

@@ -833,8 +833,9 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
              * where the rollout carries the iteration: its evaluation is then saved) */
             int pretest = ls == 0 && ((nx_newton && !newton && !polish) || !linear_ok);
             int mode = ls > 0 || pretest ? EVAL_STEP : full;
-            for (k = 0; k <= N; ++k)
-                for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
+            if (full == EVAL_NEWTON || full == EVAL_KKT)   /* the modes that take L */
+                for (k = 0; k <= N; ++k)
+                    for (i = 0; i < NX; ++i) p->lamt[k][i] = p->st[k].lam[i];
             have = -1;
             if (trial_point(p, x0, alpha, mode, ls > 0)) {
                 ft = dt_l1 = HUGE_VAL;   /* rejected: the rollout left the model's domain */
