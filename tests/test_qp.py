@@ -182,6 +182,42 @@ def test_terminal_unreachable_is_reported(lib):
     assert "terminal" in lib.status_string(binding.QP_TERMINAL_SINGULAR)
 
 
+def reach_bound(st, N, dx0):
+    """An upper bound on |dx_N|_inf over every input sequence inside the boxes (NumPy: the
+    transition matrices and the triangle inequality)."""
+    phi = np.eye(NX)   # transition from stage k+1 to N, built backwards
+    bound = np.zeros(NX)
+    for k in reversed(range(N)):
+        umax = np.maximum(np.abs(st[k]["lb"]), np.abs(st[k]["ub"]))
+        bound += np.abs(phi @ st[k]["B"]) @ umax + np.abs(phi @ st[k]["b"])
+        phi = phi @ st[k]["A"]
+    return bound + np.abs(phi @ dx0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_terminal_unreachable_in_bounded_iterations(lib, seed):
+    """A target beyond every input sequence in the boxes (proved by reach_bound) over 55
+    bounded stages is reported unreachable after a bounded number of iterations: the
+    active set (at most max_iter), then the interior point (at most 30 with the terminal
+    constraint) and no multiplier method after an interior point that lost the
+    constraint (fallback 3, not 2: that took 60-160 iterations here, ~600 on the field)."""
+    rng = np.random.default_rng(1300 + seed)
+    N = 55
+    st = random_lq(rng, N, bound_scale=0.5)
+    for s in st:
+        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
+    dx0 = rng.normal(size=NX)
+    target = reachable_target(rng, st, N, dx0, spread=2.0, shrink=0.9)
+    j = seed % NX
+    target[j] = 1.05 * reach_bound(st, N, dx0)[j] * (1 if seed % 2 else -1)
+    qp = binding.QP(lib, N, max_iter=50)
+    load(qp, st)
+    qp.set_terminal(target)
+    assert qp.solve(dx0) == binding.QP_TERMINAL_SINGULAR
+    sol = qp.solution()
+    assert sol["fallback"] == 3 and sol["iter"] <= 50 + 30, (sol["fallback"], sol["iter"])
+
+
 def test_iteration_limit_returns_feasible_projection(lib):
     rng = np.random.default_rng(11)
     N = 12
