@@ -755,13 +755,20 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (newton && s != TAVN_OK) {
             /* the Hessian is not positive definite on the reduced space here:
-             * Gauss-Newton again until the iterate is closer */
+             * Gauss-Newton again until the iterate is closer (straight to the elastic
+             * mode below when the goal was unreachable: its reach does not depend on
+             * the Hessian) */
+            int unreachable = s == TAVN_QP_TERMINAL_SINGULAR;
             newton = 0;
             switch_at *= 0.1;
             if ((s = linearize(p, 0, 0)) != 0) return s;
             terminal_weight(p, c, 0.0);
-            s = tavn_qp_solve(&p->qp, p->st, zero);
-            p->qp_iter += p->qp.iter;
+            if (unreachable) {
+                s = TAVN_QP_TERMINAL_SINGULAR;
+            } else {
+                s = tavn_qp_solve(&p->qp, p->st, zero);
+                p->qp_iter += p->qp.iter;
+            }
         }
         if (s == TAVN_QP_TERMINAL_SINGULAR) {
             /* elastic mode: the goal is not reachable from this linearisation with the
