@@ -95,3 +95,30 @@ def test_bench_outcome_classifies_against_ipopt(ref_ok, ref_f, status, f, expect
     """The bench's classification (bench_planner.outcome): a cut-short C solve counts as a
     failure, set apart only when its stored best feasible iterate is at IPOPT's optimum."""
     assert outcome(ref_ok, ref_f, status, f) == expected
+
+
+# Bench problems (seed 1 of `bench planner --random 200 --config light`) where full
+# exact-Newton steps with the Hessian of the halved RK4 substeps converged only linearly
+# (KKT ratio ~0.95 per step): 122, 80 and 50 SQP iterations before the planner switched
+# such solves to the model's own substeps (19, 51 and 28 after).
+LINEAR_WITH_HALVED_HESSIAN = (176, 146, 155)
+
+
+def test_light_bench_problems_converge_superlinearly_again(tmp_path_factory):
+    """Each of them: IPOPT solves it and the cold C solve converges to a KKT point of the
+    same NLP no worse than IPOPT's within 60 SQP iterations."""
+    cfg = load_config("light")
+    out = tmp_path_factory.getbasetemp() / "tavn_light_build"
+    if not (out / "libtavn.so").is_file():
+        codegen.generate(cfg, out)
+        codegen.compile_library(out)
+    planner = binding.Planner(out)
+    cases = random_problems(cfg, 200, seed=1)
+    for i in LINEAR_WITH_HALVED_HESSIAN:
+        x0, xg, P, t_f = cases[i]
+        ref = solve_ovs(cfg, x0, xg, P, t_f)
+        assert ref.success, f"problem {i}: IPOPT {ref.status}"
+        planner.reset()
+        sol = planner.solve(x0, xg, P, t_f)
+        _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+        assert sol.iterations <= 60, (i, sol.iterations)
