@@ -1087,6 +1087,13 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
  * iterations (med 11; 2800 field QPs), the ones that end unreachable 17-51 (med 27) */
 #define IPM_MAX_ITER_TERMINAL 30
 #define IPM_TAU 0.995
+/* Start of the bound multipliers, times 1 + |r| (no state rows).  The multipliers of the
+ * inputs at their bounds carry the image term's gradient through the dynamics, far above
+ * |r|: a start 10x higher saves the first, short steps, and its barrier term keeps more of
+ * the blended Newton QPs convex at the start (200 bench problems, quad: -26 % time on the
+ * slowest 10 %, p95 12.4 -> 8.5 ms; field: -12/-8/-2 % total on neo/quad/light; 3-30
+ * all did about as well) */
+#define IPM_Z0 10.0
 /* With state rows the interior point stops at IPM_FINISH (relative μ, residuals) for
  * the exact finish (exact_rows); when that fails it resumes to IPM_SC_MU, IPM_SC_RES and
  * its solution is the answer (a weakly active row, multiplier 1e-3, within ~1e-8) */
@@ -1370,7 +1377,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
             if (resume) { c->du[a] = c->d[a]; continue; }
             c->du[a] = 0.5 * (c->lb[a] + c->ub[a]);
             c->sl[a] = c->su[a] = w > 2e-2 ? 0.5 * w : 1e-2;
-            c->zl[a] = c->zu[a] = 1.0 + fabs(c->r[a]);
+            c->zl[a] = c->zu[a] = (1.0 + fabs(c->r[a])) * (qp->nsc == 0 ? IPM_Z0 : 1.0);
         }
     }
     if (qp->nsc > 0) {
