@@ -21,6 +21,8 @@
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 #define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
 #define CUT_FEAS 1e-6       /* l1 dynamics defects + terminal gap of a "feasible" iterate */
+#define SLOW_RATE 0.25       /* KKT ratio of a full exact-Newton step that counts as slow ... */
+#define SLOW_STEPS 2        /* ... this many in a row: Newton Hessians with the full substeps */
 #define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
@@ -184,7 +186,8 @@ static int eval_step(const double *x, const double *u, const double *fe, double 
 
 /* One Newton stage: RK4 end xn, A, B, the blocks of ∇² of λᵀRK4(x, u) + ½|r(x)|² (its
  * RK4 with newton_hessian_substeps, see tavn_gen.model), and r, ∂r/∂x, in one call. */
-static int eval_newton(const double *x, const double *u, const double *fe, double h, const double *lam,
+static int eval_newton(int full, const double *x, const double *u, const double *fe, double h,
+                       const double *lam,
                        const double *P, double *xn, double *A, double *B, double *Hxx,
                        double *Hux, double *Huu, double *r, double *J)
 {
@@ -208,7 +211,7 @@ static int eval_newton(const double *x, const double *u, const double *fe, doubl
     res[5] = Huu;
     res[6] = r;
     res[7] = J;
-    if (h > tavn_planner_newton_full_h)   /* its RK4 with the model's substeps */
+    if (full || h > tavn_planner_newton_full_h)   /* its RK4 with the model's substeps */
         return tavn_planner_newton_full(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
     return tavn_planner_newton(arg, res, iw, w, 0) ? TAVN_MODEL_ERROR : TAVN_OK;
 }
@@ -459,7 +462,7 @@ static int eval_stage(tavn_planner *p, int k, const double *x, const double *u, 
 {
     tavn_qp_stage *c = &p->st[k];
     if (mode == EVAL_NEWTON)
-        return eval_newton(x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
+        return eval_newton(p->hess_full, x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
                            p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
     if (mode == EVAL_KKT)
         return eval_kkt(x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k], p->gdyn[k],
@@ -691,7 +694,9 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
+    int exact = 0, exact_qp, slow = 0;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
+    double kkt_prev;
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
     p->mu = 0.0;
@@ -750,13 +755,20 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (newton && s != TAVN_OK) {
             /* the Hessian is not positive definite on the reduced space here:
-             * Gauss-Newton again until the iterate is closer */
+             * Gauss-Newton again until the iterate is closer (straight to the elastic
+             * mode below when the goal was unreachable: its reach does not depend on
+             * the Hessian) */
+            int unreachable = s == TAVN_QP_TERMINAL_SINGULAR;
             newton = 0;
             switch_at *= 0.1;
             if ((s = linearize(p, 0, 0)) != 0) return s;
             terminal_weight(p, c, 0.0);
-            s = tavn_qp_solve(&p->qp, p->st, zero);
-            p->qp_iter += p->qp.iter;
+            if (unreachable) {
+                s = TAVN_QP_TERMINAL_SINGULAR;
+            } else {
+                s = tavn_qp_solve(&p->qp, p->st, zero);
+                p->qp_iter += p->qp.iter;
+            }
         }
         if (s == TAVN_QP_TERMINAL_SINGULAR) {
             /* elastic mode: the goal is not reachable from this linearisation with the
@@ -767,6 +779,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             p->qp_iter += p->qp.iter;
         }
         if (s && s != TAVN_QP_MAX_ITER) return s;
+        exact_qp = eqp || (newton && p->theta == 1.0);
         dl1 = 0.0;
         dmax = 0.0;
         lam = 0.0;
@@ -794,7 +807,13 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         for (i = 0; i < NX; ++i)
             if (p->qp.terminal && fabs(p->qp.nu[i]) > lam) lam = fabs(p->qp.nu[i]);
         stat = stationarity(p);
+        kkt_prev = kkt;
         kkt = stat > dmax ? stat : dmax;
+        /* full steps with the exact Hessian that converge only linearly: the Hessian of
+         * the halved RK4 substeps (newton_hessian_substeps) is too far off for this
+         * problem; the model's own substeps from here on */
+        slow = exact && kkt > SLOW_RATE * kkt_prev ? slow + 1 : 0;
+        if (slow >= SLOW_STEPS) p->hess_full = 1;
         p->kkt = kkt;
         p->defect = dmax;
         p->objective = f;
@@ -859,6 +878,14 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             phi = dt_l1 == HUGE_VAL ? HUGE_VAL : ft + p->mu * dt_l1;
             ok = phi != HUGE_VAL && (armijo(phi, phi0, alpha, D)
                                      || (alpha == 1.0 && phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0))));
+            if (!ok && precheck && ls == 0 && phi != HUGE_VAL) {
+                /* the merit's decrease is lost in its rounding near a solution: a full
+                 * step that lands on a KKT point of the NLP is taken all the same */
+                double g2, d2, t2, k2 = kkt_at(p, p->xt, p->ut, p->lamt, &g2);
+                defects_evaluated(p->xt, p->fx, &d2);
+                terminal_gap(p, p->xt[N], &t2);
+                ok = k2 <= TAVN_PLANNER_TOL * (1.0 + g2) && d2 <= FEAS_TOL && t2 <= FEAS_TOL;
+            }
             if (ok) {
                 memcpy(p->x, p->xt, sizeof p->x);
                 memcpy(p->u, p->ut, sizeof p->u);
@@ -900,6 +927,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (done) break;
         grow = alpha == 1.0;
+        exact = grow && ls <= MAX_BACKTRACK && exact_qp;
         linear_ok = ls == 0;
         if (ls == MAX_BACKTRACK + 1 && polish) {
             polish = 0;
@@ -973,6 +1001,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     if (s) return s;
     p->iter = p->qp_iter = 0;
     p->start = -1;
+    p->hess_full = 0;
     p->violation = 0.0;
     if (!x0 || !x_goal || (s = tavn_check_input(x0, NX)) || (s = tavn_check_input(x_goal, NX))) {
         p->warm = p->lam_warm = 0;   /* no fallback can be stored: at least drop the warm start */

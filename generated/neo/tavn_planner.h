@@ -74,6 +74,7 @@ typedef struct tavn_planner {
     double h;                                /* t_f / N */
     double mu;                               /* l1 merit penalty */
     double theta;                            /* Newton Hessian weight (H_GN + theta (H - H_GN)) */
+    int hess_full;                           /* Newton Hessians with the model's RK4 substeps */
     double objective;
     double kkt;                              /* final KKT residual (inf-norm) */
     double defect;                           /* final max |dynamics defect| */

@@ -1083,7 +1083,17 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
  * primal-dual active set, which finishes in one or two iterations.  The problem's R, r
  * (and Q, q) are restored on return. */
 #define IPM_MAX_ITER 60
+/* with the terminal constraint and no rows: 99 % of the solves that converge take <= 24
+ * iterations (med 11; 2800 field QPs), the ones that end unreachable 17-51 (med 27) */
+#define IPM_MAX_ITER_TERMINAL 30
 #define IPM_TAU 0.995
+/* Start of the bound multipliers, times 1 + |r| (no state rows).  The multipliers of the
+ * inputs at their bounds carry the image term's gradient through the dynamics, far above
+ * |r|: a start 10x higher saves the first, short steps, and its barrier term keeps more of
+ * the blended Newton QPs convex at the start (200 bench problems, quad: -26 % time on the
+ * slowest 10 %, p95 12.4 -> 8.5 ms; field: -12/-8/-2 % total on neo/quad/light; 3-30
+ * all did about as well) */
+#define IPM_Z0 10.0
 /* With state rows the interior point stops at IPM_FINISH (relative μ, residuals) for
  * the exact finish (exact_rows); when that fails it resumes to IPM_SC_MU, IPM_SC_RES and
  * its solution is the answer (a weakly active row, multiplier 1e-3, within ~1e-8) */
@@ -1351,6 +1361,7 @@ static double ipm_gap(const tavn_qp *qp, const tavn_qp_stage *st)
 static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int resume)
 {
     int N = qp->N, k, a, it, s = TAVN_OK, j, m = 2 * N * NU;
+    int max_iter = qp->terminal && qp->nsc == 0 ? IPM_MAX_ITER_TERMINAL : IPM_MAX_ITER;
     double mu = 0.0, scale = 1.0, res = HUGE_VAL, dres = 1.0;
     double mu_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_MU : IPM_FINISH);
     double res_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_RES : IPM_FINISH);
@@ -1366,7 +1377,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
             if (resume) { c->du[a] = c->d[a]; continue; }
             c->du[a] = 0.5 * (c->lb[a] + c->ub[a]);
             c->sl[a] = c->su[a] = w > 2e-2 ? 0.5 * w : 1e-2;
-            c->zl[a] = c->zu[a] = 1.0 + fabs(c->r[a]);
+            c->zl[a] = c->zu[a] = (1.0 + fabs(c->r[a])) * (qp->nsc == 0 ? IPM_Z0 : 1.0);
         }
     }
     if (qp->nsc > 0) {
@@ -1393,7 +1404,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
         }
     }
     mu = ipm_gap(qp, st) / (double)m;
-    for (it = 0; it < IPM_MAX_ITER; ++it) {
+    for (it = 0; it < max_iter; ++it) {
         double alpha, mu_aff, sigma;
         /* the iterate: du in d, dx in the rows' x */
         for (k = 0; k < N; ++k)
@@ -1433,7 +1444,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
     }
     qp->factored = 0;
     if (s) return s;
-    if (it == IPM_MAX_ITER) return TAVN_QP_MAX_ITER;
+    if (it == max_iter) return TAVN_QP_MAX_ITER;
     /* the bound set of the interior solution: a bound is active where its slack is
      * smaller than its multiplier */
     for (k = 0; k < N; ++k)
@@ -1644,19 +1655,25 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
     if (qp->nsc > 0) return state_constrained(qp, st, dx0);
     s = active_set(qp, st, dx0);
     if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
-        int iter = qp->iter;
+        int iter = qp->iter, si;
         qp->iter = 0;
-        if (interior_point(qp, st, dx0, 0) == TAVN_OK) {
-            iter += qp->iter;
-            qp->iter = 0;
-            s = active_set(qp, st, dx0);
-            qp->iter += iter;
-            if (s == TAVN_OK) {
-                qp->fallback = 3;
-                return s;
-            }
-        } else {
-            qp->iter += iter;
+        si = interior_point(qp, st, dx0, 0);
+        iter += qp->iter;
+        qp->iter = iter;
+        if (si != TAVN_OK) {
+            /* the barrier iterates lost the terminal constraint (or it got no closer
+             * within IPM_MAX_ITER_TERMINAL): unreachable with the inputs inside their
+             * bounds, which the multiplier method then never solved either (0 of 800
+             * such field QPs, at ~150-600 iterations each) */
+            qp->fallback = 3;
+            return si == TAVN_QP_MAX_ITER ? TAVN_QP_TERMINAL_SINGULAR : si;
+        }
+        qp->iter = 0;
+        s = active_set(qp, st, dx0);
+        qp->iter += iter;
+        if (s == TAVN_OK) {
+            qp->fallback = 3;
+            return s;
         }
     }
     if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
