@@ -10,10 +10,14 @@
  * while it is blended, first the exact Newton step on the last QP's active set,
  * tavn_qp_solve_active, taken when that set is still the QP's and the step descends),
  * each QP solved by the Riccati active-set solver of tavn_qp with its exact terminal
- * equality, globalised by a backtracking line search on the l1 merit function
+ * equality (when that is unreachable, an elastic QP with the Gauss-Newton Hessian and a
+ * terminal penalty), globalised by a backtracking line search on the l1 merit function
  * f + mu*|defects|_1: the linear full step first, then the step rolled out in closed loop
  * with the QP's Riccati gains (x' = RK4(x, u) - (1 - alpha) b: the defects shrink
- * exactly) for the full and every shorter step.  Warm start: the previous solution (after a solve or
+ * exactly) for the full and every shorter step.  The Newton Hessian's dynamics part uses
+ * half the model's RK4 substeps (model.newton_hessian_substeps) until full exact-Newton
+ * steps converge only linearly (two in a row that cut the KKT residual by less than 4x),
+ * then the model's own for the rest of the solve.  Warm start: the previous solution (after a solve or
  * tavn_planner_set_guess), else the cold start (tavn_planner_cold_start); after a
  * converged solve also its multipliers, and the next solve takes Newton steps from its
  * first iteration.

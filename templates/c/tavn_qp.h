@@ -13,9 +13,13 @@
  * (the later ones' factorisation does not depend on it).  A repeated active set (cycling) switches to a primal active-set
  * method with projected face steps (monotone objective); with the terminal constraint,
  * a failed or cycling solve first runs a primal-dual interior point on the bounds
- * (Mehrotra predictor-corrector: one Riccati factorisation and two solves per iteration)
- * whose bound set starts the exact active set again, and if that fails the method of multipliers on dx_N = c (inner box QPs
- * without it), finished by an exact solve of the final active set.
+ * (Mehrotra predictor-corrector: one Riccati factorisation and two solves per iteration,
+ * at most 30 iterations) whose bound set starts the exact active set again, and if that
+ * fails the method of multipliers on dx_N = c (inner box QPs without it), finished by an
+ * exact solve of the final active set.  An interior point that loses the terminal
+ * constraint, or does not converge, ends the solve as unreachable
+ * (TAVN_QP_TERMINAL_SINGULAR): the multipliers never solved such a QP, at hundreds of
+ * iterations each, so a QP's work stays bounded.
  * The terminal constraint uses the affine dependence on its multiplier nu (9 extra
  * right-hand sides through the backward pass, which also accumulates dx_N/dnu, then
  * a pivoted LU of a 9x9 system).
