@@ -108,7 +108,8 @@ typedef struct tavn_qp {
     int iter;
     int factorizations;
     int fallback;          /* 0 none, 1 primal active set (cycling), 2 multipliers on nu
-                            * (terminal), 3 interior point then active set (terminal);
+                            * (terminal), 3 interior point then active set (terminal; the
+                            * interior point alone when it failed: unreachable);
                             * with state rows: 6 exact finish from the last classification,
                             * 5 interior point then exact finish, 4 interior point alone */
     double nu[TAVN_NX];

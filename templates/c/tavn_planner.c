@@ -21,7 +21,7 @@
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 #define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
 #define CUT_FEAS 1e-6       /* l1 dynamics defects + terminal gap of a "feasible" iterate */
-#define SLOW_RATE 0.25       /* KKT ratio of a full exact-Newton step that counts as slow ... */
+#define SLOW_RATE 0.25      /* KKT ratio of a full exact-Newton step that counts as slow ... */
 #define SLOW_STEPS 2        /* ... this many in a row: Newton Hessians with the full substeps */
 #define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 
@@ -185,11 +185,11 @@ static int eval_step(const double *x, const double *u, const double *fe, double 
 }
 
 /* One Newton stage: RK4 end xn, A, B, the blocks of ∇² of λᵀRK4(x, u) + ½|r(x)|² (its
- * RK4 with newton_hessian_substeps, see tavn_gen.model), and r, ∂r/∂x, in one call. */
+ * RK4 with newton_hessian_substeps, see tavn_gen.model; full: with the model's substeps),
+ * and r, ∂r/∂x, in one call. */
 static int eval_newton(int full, const double *x, const double *u, const double *fe, double h,
-                       const double *lam,
-                       const double *P, double *xn, double *A, double *B, double *Hxx,
-                       double *Hux, double *Huu, double *r, double *J)
+                       const double *lam, const double *P, double *xn, double *A, double *B,
+                       double *Hxx, double *Hux, double *Huu, double *r, double *J)
 {
     static const double zero3[3] = {0.0, 0.0, 0.0};
     const casadi_real *arg[tavn_planner_newton_full_SZ_ARG + 1];
@@ -462,8 +462,8 @@ static int eval_stage(tavn_planner *p, int k, const double *x, const double *u, 
 {
     tavn_qp_stage *c = &p->st[k];
     if (mode == EVAL_NEWTON)
-        return eval_newton(p->hess_full, x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k], c->A, c->B,
-                           p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
+        return eval_newton(p->hess_full, x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k],
+                           c->A, c->B, p->hxx[k], p->hux[k], p->huu[k], p->res[k], p->jac[k]);
     if (mode == EVAL_KKT)
         return eval_kkt(x, u, p->f_ext, p->h, L[k + 1], p->target, p->fx[k], p->gdyn[k],
                         p->gimg[k], p->res[k]);
