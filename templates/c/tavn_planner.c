@@ -663,29 +663,51 @@ static int armijo(double phi, double phi0, double alpha, double D)
     return phi <= phi0 + ARMIJO * alpha * D;
 }
 
+/* What the merit needs of the QP's step: D, the objective's directional derivative
+ * (with the state rows' linearised penalty change), dl1 and dmax, the iterate's l1 and
+ * max dynamics defects and terminal gap, lam, the largest multiplier (dynamics,
+ * terminal), and gmax, the objective's largest x-gradient (the tolerances' scale). */
+typedef struct {
+    double D, dl1, dmax, lam, gmax;
+} step_slope;
+
+static step_slope slope_of(const tavn_planner *p)
+{
+    int k, i;
+    double t, tmax;
+    step_slope r = {0.0, 0.0, 0.0, 0.0, 0.0};
+    for (k = 0; k < N; ++k) {
+        for (i = 0; i < NX; ++i) {
+            double b = fabs(p->st[k].b[i]);
+            r.dl1 += b;
+            if (b > r.dmax) r.dmax = b;
+            if (fabs(p->st[k + 1].lam[i]) > r.lam) r.lam = fabs(p->st[k + 1].lam[i]);
+            r.D += p->st[k].q[i] * p->st[k].dx[i];
+            if (k > 0 && fabs(p->st[k].q[i]) > r.gmax) r.gmax = fabs(p->st[k].q[i]);
+        }
+        for (i = 0; i < NU; ++i) r.D += p->st[k].r[i] * p->st[k].du[i];
+    }
+#ifdef TAVN_PLANNER_NSC
+    /* the l1 penalty's directional derivative: linearised violation (the QP's slacks)
+     * minus the current one */
+    r.D += tavn_qp_sc_penalty(&p->qp) - sc_penalty(&p->x[0][0]);
+#endif
+    t = terminal_gap(p, p->x[N], &tmax);
+    r.dl1 += t;
+    if (tmax > r.dmax) r.dmax = tmax;
+    for (i = 0; i < NX; ++i)
+        if (p->qp.terminal && fabs(p->qp.nu[i]) > r.lam) r.lam = fabs(p->qp.nu[i]);
+    return r;
+}
+
 /* The QP's step descends the l1 merit (slope < 0 with the penalty the line search will
  * use): a Newton QP whose Hessian is not convex enough can pass every Riccati pivot
  * and still return a step that climbs (its active set crossed a non-convex region). */
 static int descent(const tavn_planner *p)
 {
-    int k, i;
-    double g = 0.0, l1 = 0.0, lam = 0.0, mu, t;
-    for (k = 0; k < N; ++k) {
-        for (i = 0; i < NX; ++i) {
-            g += p->st[k].q[i] * p->st[k].dx[i];
-            l1 += fabs(p->st[k].b[i]);
-            if (fabs(p->st[k + 1].lam[i]) > lam) lam = fabs(p->st[k + 1].lam[i]);
-        }
-        for (i = 0; i < NU; ++i) g += p->st[k].r[i] * p->st[k].du[i];
-    }
-    for (i = 0; i < NX; ++i)
-        if (p->qp.terminal && fabs(p->qp.nu[i]) > lam) lam = fabs(p->qp.nu[i]);
-#ifdef TAVN_PLANNER_NSC
-    g += tavn_qp_sc_penalty(&p->qp) - sc_penalty(&p->x[0][0]);
-#endif
-    l1 += terminal_gap(p, p->x[N], &t);
-    mu = p->mu < 1.1 * lam ? 2.0 * lam : p->mu;
-    return g - mu * l1 < 0.0;
+    step_slope r = slope_of(p);
+    double mu = p->mu < 1.1 * r.lam ? 2.0 * r.lam : p->mu;
+    return r.D - mu * r.dl1 < 0.0;
 }
 
 /* The SQP from the iterate in p->x, p->u (x_0 = x0, x_N = the goal set): TAVN_OK when
@@ -695,8 +717,9 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
     int exact = 0, exact_qp, slow = 0;
-    double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, tl1, tmax, c[NX];
+    double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
     double kkt_prev;
+    step_slope sl;
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
     p->mu = 0.0;
@@ -780,32 +803,12 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (s && s != TAVN_QP_MAX_ITER) return s;
         exact_qp = eqp || (newton && p->theta == 1.0);
-        dl1 = 0.0;
-        dmax = 0.0;
-        lam = 0.0;
-        D = 0.0;
-        gmax = 0.0;
-        for (k = 0; k < N; ++k) {
-            for (i = 0; i < NX; ++i) {
-                double b = fabs(p->st[k].b[i]);
-                dl1 += b;
-                if (b > dmax) dmax = b;
-                if (fabs(p->st[k + 1].lam[i]) > lam) lam = fabs(p->st[k + 1].lam[i]);
-                D += p->st[k].q[i] * p->st[k].dx[i];
-                if (k > 0 && fabs(p->st[k].q[i]) > gmax) gmax = fabs(p->st[k].q[i]);
-            }
-            for (i = 0; i < NU; ++i) D += p->st[k].r[i] * p->st[k].du[i];
-        }
-#ifdef TAVN_PLANNER_NSC
-        /* the l1 penalty's directional derivative: linearised violation (the QP's
-         * slacks) minus the current one */
-        D += tavn_qp_sc_penalty(&p->qp) - sc_penalty(&p->x[0][0]);
-#endif
-        tl1 = terminal_gap(p, p->x[N], &tmax);
-        dl1 += tl1;
-        if (tmax > dmax) dmax = tmax;
-        for (i = 0; i < NX; ++i)
-            if (p->qp.terminal && fabs(p->qp.nu[i]) > lam) lam = fabs(p->qp.nu[i]);
+        sl = slope_of(p);
+        D = sl.D;
+        dl1 = sl.dl1;
+        dmax = sl.dmax;
+        lam = sl.lam;
+        gmax = sl.gmax;
         stat = stationarity(p);
         kkt_prev = kkt;
         kkt = stat > dmax ? stat : dmax;
