@@ -841,8 +841,8 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
          * linearisation); when the merit rejects it, trial 1 rolls the full step out in
          * closed loop (trial_point) and the backtracking rolls out every shorter one */
         for (ls = 0; ls < MAX_BACKTRACK + 1; ++ls, alpha = ls <= 1 ? 1.0 : 0.5 * alpha) {
-            double ft = HUGE_VAL, dt_l1 = HUGE_VAL, dt_max;
-            int ok;
+            double ft = HUGE_VAL, dt_l1 = HUGE_VAL, dt_max, k2 = HUGE_VAL, g2 = 0.0, d2 = HUGE_VAL;
+            int ok, stationary = 0;
             /* the full step: the model is evaluated there as the next linearisation
              * needs it (Newton Hessians with this QP's multipliers if it will use them) */
             int nx_newton = ls == 0 && !precheck && (newton || kkt <= switch_at * (1.0 + gmax));
@@ -881,13 +881,17 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             phi = dt_l1 == HUGE_VAL ? HUGE_VAL : ft + p->mu * dt_l1;
             ok = phi != HUGE_VAL && (armijo(phi, phi0, alpha, D)
                                      || (alpha == 1.0 && phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0))));
-            if (!ok && precheck && ls == 0 && phi != HUGE_VAL) {
-                /* the merit's decrease is lost in its rounding near a solution: a full
-                 * step that lands on a KKT point of the NLP is taken all the same */
-                double g2, d2, t2, k2 = kkt_at(p, p->xt, p->ut, p->lamt, &g2);
+            if (precheck && ls == 0 && phi != HUGE_VAL) {
+                /* the NLP's KKT test at the full step (its multipliers the QP's); when
+                 * the merit's decrease is lost in its rounding near a solution, a full
+                 * step that lands on a KKT point is taken all the same */
+                double t2;
+                k2 = kkt_at(p, p->xt, p->ut, p->lamt, &g2);
                 defects_evaluated(p->xt, p->fx, &d2);
                 terminal_gap(p, p->xt[N], &t2);
-                ok = k2 <= TAVN_PLANNER_TOL * (1.0 + g2) && d2 <= FEAS_TOL && t2 <= FEAS_TOL;
+                if (t2 > d2) d2 = t2;
+                stationary = k2 <= TAVN_PLANNER_TOL * (1.0 + g2);
+                ok = ok || (stationary && d2 <= FEAS_TOL);
             }
             if (ok) {
                 memcpy(p->x, p->xt, sizeof p->x);
@@ -902,17 +906,13 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                     p->fb = f;
                 }
                 if (precheck && ls == 0) {
-                    double g2, d2, t2, k2 = kkt_at(p, p->x, p->u, p->lam, &g2);
-                    defects_evaluated(p->x, p->fx, &d2);
-                    terminal_gap(p, p->x[N], &t2);
-                    if (t2 > d2) d2 = t2;
                     polish = 0;
-                    if (k2 <= TAVN_PLANNER_TOL * (1.0 + g2) && d2 <= FEAS_TOL) {
+                    if (stationary && d2 <= FEAS_TOL) {
                         p->kkt = k2 > d2 ? k2 : d2;
                         p->defect = d2;
                         p->iter = p->iter0 + it + 1;
                         done = 1;
-                    } else if (k2 <= TAVN_PLANNER_TOL * (1.0 + g2)) {
+                    } else if (stationary) {
                         /* stationary, a defect left: one Gauss-Newton step restores
                          * feasibility (its step is tiny) */
                         polish = 1;
