@@ -22,18 +22,23 @@ CONFIGS = ("neo", "quad", "light")
 N_PROBLEMS = 6
 
 
-@pytest.fixture(scope="module", params=CONFIGS)
-def vehicle(request, tmp_path_factory, neo_build):
-    """(config, Planner) for each shipped vehicle (neo: the session's build)."""
-    cfg = load_config(request.param)
-    if request.param == "neo":
+def _planner(name, tmp_path_factory, neo_build):
+    """(config, Planner) of a shipped vehicle (neo: the session's build)."""
+    cfg = load_config(name)
+    if name == "neo":
         out = neo_build
     else:
-        out = tmp_path_factory.getbasetemp() / f"tavn_{request.param}_build"
+        out = tmp_path_factory.getbasetemp() / f"tavn_{name}_build"
         if not (out / "libtavn.so").is_file():
             codegen.generate(cfg, out)
             codegen.compile_library(out)
     return cfg, binding.Planner(out)
+
+
+@pytest.fixture(scope="module", params=CONFIGS)
+def vehicle(request, tmp_path_factory, neo_build):
+    """(config, Planner) for each shipped vehicle."""
+    return _planner(request.param, tmp_path_factory, neo_build)
 
 
 def _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg):
@@ -78,6 +83,30 @@ def test_field_problems_c_used_to_fail(vehicle):
         assert ref.success, f"problem {i}: IPOPT {ref.status}"
         planner.reset()
         _is_kkt_point_no_worse_than_ipopt(cfg, planner.solve(x0, xg, P, t_f), ref, x0, xg)
+
+
+# Field problems (seed 1, n = 200) where the C planner reached IPOPT's optimum and then
+# spent the rest of its 150-iteration budget on line searches that could not measure a
+# decrease (the exact-Hessian step's predicted decrease 2e-14 / 2e-16 of the objective,
+# below its rounding; the KKT residual in the Hessian's scale 60x / 3x the tolerance).
+AT_OPTIMUM_BELOW_ROUNDING = (("quad", 153), ("light", 119))
+
+
+@pytest.mark.parametrize("name, i", AT_OPTIMUM_BELOW_ROUNDING)
+def test_field_problems_converge_at_the_precision_of_the_objective(name, i, tmp_path_factory,
+                                                                   neo_build):
+    """Each of them: the cold C solve ends converged (status OK, not cut short) at a KKT
+    point no worse than IPOPT's, with the same objective to 1e-6 (relative)."""
+    cfg, planner = _planner(name, tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
+    ref = solve_ovs(cfg, x0, xg, P, t_f)
+    assert ref.success, f"problem {i}: IPOPT {ref.status}"
+    planner.reset()
+    sol = planner.solve(x0, xg, P, t_f)
+    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    assert abs(sol.objective - ref.objective) <= 1e-6 * abs(ref.objective), (sol.objective,
+                                                                             ref.objective)
+    assert sol.iterations < 150, sol.iterations
 
 
 @pytest.mark.parametrize("ref_ok, ref_f, status, f, expected", [

@@ -23,6 +23,7 @@
 #define CUT_FEAS 1e-6       /* l1 dynamics defects + terminal gap of a "feasible" iterate */
 #define SLOW_RATE 0.25      /* KKT ratio of a full exact-Newton step that counts as slow ... */
 #define SLOW_STEPS 2        /* ... this many in a row: Newton Hessians with the full substeps */
+#define DECREMENT_TOL 1e-13 /* Newton decrement (relative) below the merit's rounding: converged */
 #define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
@@ -932,6 +933,17 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         grow = alpha == 1.0;
         exact = grow && ls <= MAX_BACKTRACK && exact_qp;
         linear_ok = ls == 0;
+        if (ls == MAX_BACKTRACK + 1 && exact_qp && s == TAVN_OK && dmax <= FEAS_TOL
+            && fabs(sl.D) <= DECREMENT_TOL * (1.0 + fabs(f))) {
+            /* converged to the precision of the arithmetic: the exact-Hessian QP's step
+             * predicts a decrease (the Newton decrement |gᵀΔw|) ~10x below the rounding of
+             * the N-term objective, so no step length can show a decrease the line search
+             * could measure; the KKT residual in the Hessian's scale (stat) may then stay
+             * above the tolerance where the image term's curvature is large */
+            for (k = 0; k <= N; ++k)
+                for (i = 0; i < NX; ++i) p->lam[k][i] = p->st[k].lam[i];
+            break;
+        }
         if (ls == MAX_BACKTRACK + 1 && polish) {
             polish = 0;
             newton = 1;

@@ -38,6 +38,13 @@
  * defect and terminal gap <= 1e-6, lowest objective), or TAVN_PLANNER_CUT_SHORT_FALLBACK
  * with the PBVS interpolation when there was none.
  *
+ * Converged: the stationarity residual <= tol (1 + the objective's largest x-gradient)
+ * with dynamics defects and terminal gap <= 1e-10, or, when the line search on an
+ * exact-Hessian QP's step fails at such a feasible iterate, the step's predicted decrease
+ * (the Newton decrement |gᵀΔw|) below 1e-13 of the objective: ~10x its rounding over N
+ * stage terms, so no step could show a decrease (the residual, in the Hessian's scale,
+ * then stays above tol where the image term's curvature is large).
+ *
  * Status: 0 success, > 0 solve outcome, < 0 API error (tavn_status_string).  On every
  * non-zero status but TAVN_PLANNER_CUT_SHORT the stored solution is the PBVS
  * interpolation from x0 to x_goal (when x0 and x_goal are valid), so
