@@ -109,6 +109,30 @@ def test_field_problems_converge_at_the_precision_of_the_objective(name, i, tmp_
     assert sol.iterations < 150, sol.iterations
 
 
+# Field problems (seed 1, n = 200) that crawled through blended Newton steps at a
+# feasible iterate (θ = 0.25, the KKT residual falling ~0.85x per step) while the exact
+# QP's step was rejected each time: 59 / 40, 79 / 61, 104 / 46 SQP iterations (neo, quad,
+# light) before the planner tried the exact Newton step on the settled active set after
+# such a rejection; 14-23 after.
+LINEAR_WHILE_BLENDED = (("neo", 37), ("neo", 167), ("quad", 59), ("quad", 119),
+                        ("light", 119), ("light", 155))
+
+
+@pytest.mark.parametrize("name, i", LINEAR_WHILE_BLENDED)
+def test_field_problems_take_the_exact_step_after_a_rejected_one(name, i, tmp_path_factory,
+                                                                 neo_build):
+    """Each of them: IPOPT solves it and the cold C solve converges to a KKT point no
+    worse than IPOPT's within 30 SQP iterations."""
+    cfg, planner = _planner(name, tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
+    ref = solve_ovs(cfg, x0, xg, P, t_f)
+    assert ref.success, f"problem {i}: IPOPT {ref.status}"
+    planner.reset()
+    sol = planner.solve(x0, xg, P, t_f)
+    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    assert sol.iterations <= 30, sol.iterations
+
+
 @pytest.mark.parametrize("ref_ok, ref_f, status, f, expected", [
     (True, 1000.0, binding.OK, 1000.5, "same"),             # 0.05 % apart
     (True, 1000.0, binding.OK, 990.0, "lower"),

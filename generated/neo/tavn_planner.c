@@ -717,7 +717,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
-    int exact = 0, exact_qp, slow = 0;
+    int exact = 0, exact_qp, slow = 0, cut = 0, eqp_skip = 0, eqp_wait = 0;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
     double kkt_prev;
     step_slope sl;
@@ -739,12 +739,20 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         tavn_qp_set_terminal(&p->qp, c);
         terminal_weight(p, c, newton ? NEWTON_TERMINAL_WEIGHT : 0.0);
         eqp = 0;
-        if (newton && p->theta < 1.0 && it > 0 && NSC == 0) {
-            /* the blend is in use: first the exact Newton step on the last QP's active
-             * set, taken when that set is this QP's too (tavn_qp_solve_active) and the
-             * step descends.  Where the exact Hessian is indefinite only off the free
-             * inputs (large image residuals, many inputs at their bounds) the full QP
-             * has no convex model, but near the solution this step converges as Newton */
+        if (cut && eqp_wait > 0 && p->theta == 1.0) {   /* its last tries failed: wait */
+            --eqp_wait;
+            cut = 0;
+        }
+        if (newton && (p->theta < 1.0 || cut) && it > 0 && NSC == 0) {
+            /* the blend is in use, or the last exact QP was rejected at a feasible
+             * iterate (cut): first the exact Newton step on the last QP's active set,
+             * taken when that set is this QP's too (tavn_qp_solve_active) and the step
+             * descends.  Where the exact Hessian is indefinite only off the free inputs
+             * (large image residuals, many inputs at their bounds) the full QP has no
+             * convex model, but near the solution this step converges as Newton (where
+             * the blended steps converge linearly, at ~0.85 per step on the field
+             * problems).  After a cut, failed tries back off: the next 1, 2, 4, ...
+             * cuts are skipped */
             double th = p->theta;
             p->theta = 1.0;
             if ((s = linearize(p, 1, 1)) != 0) return s;
@@ -753,11 +761,16 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             p->qp_iter += 1;
             eqp = s == TAVN_OK && descent(p);
             p->theta = th;
+            if (th == 1.0) {
+                eqp_skip = eqp ? 0 : (eqp_skip ? 2 * eqp_skip : 1);
+                eqp_wait = eqp_skip;
+            }
             if (!eqp) {
                 if ((s = linearize(p, 1, 1)) != 0) return s;
                 terminal_weight(p, c, NEWTON_TERMINAL_WEIGHT);
             }
         }
+        cut = 0;
         s = eqp ? TAVN_OK : tavn_qp_solve(&p->qp, p->st, zero);
         if (!eqp) p->qp_iter += p->qp.iter;
         if (newton && !eqp) {
@@ -767,6 +780,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
              * (0 below THETA_MIN: Gauss-Newton); theta grows fourfold again per step */
             double th = p->theta;
             if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
+            cut = th == 1.0 && s == TAVN_QP_SINGULAR && p->defect <= CUT_FEAS;
             while (s == TAVN_QP_SINGULAR && th > 0.0) {
                 th = th > THETA_MIN ? 0.25 * th : 0.0;
                 p->theta = th;
