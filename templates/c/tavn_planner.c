@@ -719,7 +719,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
     int exact = 0, exact_qp, slow = 0, cut = 0, eqp_skip = 0, eqp_wait = 0;
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
-    double kkt_prev;
+    double kkt_prev, defect = HUGE_VAL;   /* defect: the iterate's, from its QP */
     step_slope sl;
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
@@ -780,7 +780,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
              * (0 below THETA_MIN: Gauss-Newton); theta grows fourfold again per step */
             double th = p->theta;
             if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
-            cut = th == 1.0 && s == TAVN_QP_SINGULAR && p->defect <= CUT_FEAS;
+            cut = th == 1.0 && s == TAVN_QP_SINGULAR && defect <= CUT_FEAS;
             while (s == TAVN_QP_SINGULAR && th > 0.0) {
                 th = th > THETA_MIN ? 0.25 * th : 0.0;
                 p->theta = th;
@@ -833,7 +833,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         slow = exact && kkt > SLOW_RATE * kkt_prev ? slow + 1 : 0;
         if (slow >= SLOW_STEPS) p->hess_full = 1;
         p->kkt = kkt;
-        p->defect = dmax;
+        p->defect = defect = dmax;
         p->objective = f;
         p->iter = p->iter0 + it;
         if (stat <= TAVN_PLANNER_TOL * (1.0 + gmax) && dmax <= FEAS_TOL && s == TAVN_OK) {
