@@ -7,8 +7,10 @@
  * Method: SQP, a first Gauss-Newton step (the image term is a least-squares residual),
  * then Newton steps with the Lagrangian Hessian blended towards the Gauss-Newton one,
  * H_GN + theta (H - H_GN), where it is not convex or its step does not descend (and,
- * while it is blended, first the exact Newton step on the last QP's active set,
- * tavn_qp_solve_active, taken when that set is still the QP's and the step descends),
+ * while it is blended or after the exact QP's step was rejected at a nearly feasible
+ * iterate, first the exact Newton step on the last QP's active set,
+ * tavn_qp_solve_active, taken when that set is still the QP's and the step descends;
+ * after a rejection, failed tries skip the next 1, 2, 4, ... rejections),
  * each QP solved by the Riccati active-set solver of tavn_qp with its exact terminal
  * equality (when that is unreachable, an elastic QP with the Gauss-Newton Hessian and a
  * terminal penalty), globalised by a backtracking line search on the l1 merit function
