@@ -85,6 +85,19 @@ def test_field_problems_c_used_to_fail(vehicle):
         _is_kkt_point_no_worse_than_ipopt(cfg, planner.solve(x0, xg, P, t_f), ref, x0, xg)
 
 
+def _field_problem_solved(name, i, tmp_path_factory, neo_build):
+    """(C solution, IPOPT's) of field problem i (seed 1, n = 200) for vehicle name, cold;
+    IPOPT must solve it and C converge to a KKT point no worse than IPOPT's."""
+    cfg, planner = _planner(name, tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
+    ref = solve_ovs(cfg, x0, xg, P, t_f)
+    assert ref.success, f"problem {i}: IPOPT {ref.status}"
+    planner.reset()
+    sol = planner.solve(x0, xg, P, t_f)
+    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    return sol, ref
+
+
 # Field problems (seed 1, n = 200) where the C planner reached IPOPT's optimum and then
 # spent the rest of its 150-iteration budget on line searches that could not measure a
 # decrease (the exact-Hessian step's predicted decrease 2e-14 / 2e-16 of the objective,
@@ -97,13 +110,7 @@ def test_field_problems_converge_at_the_precision_of_the_objective(name, i, tmp_
                                                                    neo_build):
     """Each of them: the cold C solve ends converged (status OK, not cut short) at a KKT
     point no worse than IPOPT's, with the same objective to 1e-6 (relative)."""
-    cfg, planner = _planner(name, tmp_path_factory, neo_build)
-    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
-    ref = solve_ovs(cfg, x0, xg, P, t_f)
-    assert ref.success, f"problem {i}: IPOPT {ref.status}"
-    planner.reset()
-    sol = planner.solve(x0, xg, P, t_f)
-    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    sol, ref = _field_problem_solved(name, i, tmp_path_factory, neo_build)
     assert abs(sol.objective - ref.objective) <= 1e-6 * abs(ref.objective), (sol.objective,
                                                                              ref.objective)
     assert sol.iterations < 150, sol.iterations
@@ -123,13 +130,7 @@ def test_field_problems_take_the_exact_step_after_a_rejected_one(name, i, tmp_pa
                                                                  neo_build):
     """Each of them: IPOPT solves it and the cold C solve converges to a KKT point no
     worse than IPOPT's within 30 SQP iterations."""
-    cfg, planner = _planner(name, tmp_path_factory, neo_build)
-    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
-    ref = solve_ovs(cfg, x0, xg, P, t_f)
-    assert ref.success, f"problem {i}: IPOPT {ref.status}"
-    planner.reset()
-    sol = planner.solve(x0, xg, P, t_f)
-    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    sol, _ = _field_problem_solved(name, i, tmp_path_factory, neo_build)
     assert sol.iterations <= 30, sol.iterations
 
 
