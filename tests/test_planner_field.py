@@ -134,6 +134,27 @@ def test_field_problems_take_the_exact_step_after_a_rejected_one(name, i, tmp_pa
     assert sol.iterations <= 30, sol.iterations
 
 
+# Field problems (seed 1, n = 200) that neither solver solves: t_f at 0.93-1.07x the
+# estimated minimum, the goal out of reach of the linearisations.  Before the elastic QP
+# came first after an out-of-reach step, every SQP iteration ran the terminal-mode
+# interior point to its cap of 30 first: 37-60 QP iterations per SQP iteration (6-12
+# after).
+OUT_OF_REACH = (("neo", 57), ("neo", 110), ("quad", 178), ("quad", 57))
+
+
+@pytest.mark.parametrize("name, i", OUT_OF_REACH)
+def test_field_problems_out_of_reach_end_without_the_terminal_qps(name, i, tmp_path_factory,
+                                                                  neo_build):
+    """Each of them: IPOPT fails, the C planner (a fresh one: no earlier solution to
+    time-scale) fails too, in at most 15 QP iterations per SQP iteration."""
+    cfg, planner = _planner(name, tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
+    assert not solve_ovs(cfg, x0, xg, P, t_f).success
+    sol = binding.Planner(planner.L).solve(x0, xg, P, t_f)
+    assert sol.status != binding.OK
+    assert sol.qp_iterations <= 15 * sol.iterations, (sol.qp_iterations, sol.iterations)
+
+
 @pytest.mark.parametrize("ref_ok, ref_f, status, f, expected", [
     (True, 1000.0, binding.OK, 1000.5, "same"),             # 0.05 % apart
     (True, 1000.0, binding.OK, 990.0, "lower"),

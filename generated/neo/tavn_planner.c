@@ -23,6 +23,7 @@
 #define CUT_FEAS 1e-6       /* l1 dynamics defects + terminal gap of a "feasible" iterate */
 #define SLOW_RATE 0.25      /* KKT ratio of a full exact-Newton step that counts as slow ... */
 #define SLOW_STEPS 2        /* ... this many in a row: Newton Hessians with the full substeps */
+#define OUT_OF_REACH 0.5    /* elastic QP leaving this fraction of the terminal gap: still unreachable */
 #define DECREMENT_TOL 1e-13 /* Newton decrement (relative) below the merit's rounding: converged */
 #define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 
@@ -718,6 +719,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
     int exact = 0, exact_qp, slow = 0, cut = 0, eqp_skip = 0, eqp_wait = 0;
+    int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
     double kkt_prev, defect = HUGE_VAL;   /* defect: the iterate's, from its QP */
     step_slope sl;
@@ -733,13 +735,39 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (newton && it > 0 && grow)   /* the Newton Hessian's weight recovers after a full step */
             p->theta = p->theta > 0.0 ? (p->theta < 0.25 ? 4.0 * p->theta : 1.0) : THETA_MIN;
-        if ((s = linearize(p, newton, have == newton)) != 0) return s;
+        if ((s = linearize(p, newton && !elastic, have == (newton && !elastic))) != 0) return s;
         have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
         tavn_qp_set_terminal(&p->qp, c);
         terminal_weight(p, c, newton ? NEWTON_TERMINAL_WEIGHT : 0.0);
         eqp = 0;
-        if (cut && eqp_wait > 0 && p->theta == 1.0) {   /* its last tries failed: wait */
+        reach = 1;
+        if (elastic) {
+            /* the goal was out of reach of the last linearisation: the elastic QP first
+             * (Gauss-Newton, terminal penalty); when it still leaves more than half the
+             * terminal gap, the goal is out of reach again and the terminal-mode QPs are
+             * skipped (their interior point would run to its cap to find that out: 30
+             * factorisations per iteration on the field problems both solvers fail) */
+            double gap = 0.0, cmax = 0.0;
+            tavn_qp_set_terminal(&p->qp, 0);
+            terminal_weight(p, c, ELASTIC_WEIGHT);
+            s = tavn_qp_solve(&p->qp, p->st, zero);
+            p->qp_iter += p->qp.iter;
+            for (i = 0; i < NX; ++i) {
+                if (fabs(p->st[N].dx[i] - c[i]) > gap) gap = fabs(p->st[N].dx[i] - c[i]);
+                if (fabs(c[i]) > cmax) cmax = fabs(c[i]);
+            }
+            reach = !(s == TAVN_OK && gap > OUT_OF_REACH * cmax);
+            if (reach) {   /* within reach: the iteration as usual */
+                tavn_qp_set_terminal(&p->qp, c);
+                if ((s = linearize(p, newton, 0)) != 0) return s;
+                terminal_weight(p, c, newton ? NEWTON_TERMINAL_WEIGHT : 0.0);
+            } else {
+                newton = 0;   /* (so the Newton QPs below are skipped too) */
+            }
+        }
+        elastic = !reach;
+        if (reach && cut && eqp_wait > 0 && p->theta == 1.0) {   /* its last tries failed: wait */
             --eqp_wait;
             cut = 0;
         }
@@ -771,8 +799,10 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             }
         }
         cut = 0;
-        s = eqp ? TAVN_OK : tavn_qp_solve(&p->qp, p->st, zero);
-        if (!eqp) p->qp_iter += p->qp.iter;
+        if (reach) {
+            s = eqp ? TAVN_OK : tavn_qp_solve(&p->qp, p->st, zero);
+            if (!eqp) p->qp_iter += p->qp.iter;
+        }
         if (newton && !eqp) {
             /* a Newton QP that is not convex on the reduced space (a Riccati pivot
              * fails) or whose step does not descend: the Hessian moves towards the
@@ -815,6 +845,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             terminal_weight(p, c, ELASTIC_WEIGHT);
             s = tavn_qp_solve(&p->qp, p->st, zero);
             p->qp_iter += p->qp.iter;
+            elastic = 1;
         }
         if (s && s != TAVN_QP_MAX_ITER) return s;
         exact_qp = eqp || (newton && p->theta == 1.0);
