@@ -721,7 +721,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     int exact = 0, exact_qp, slow = 0, cut = 0, eqp_skip = 0, eqp_wait = 0;
     int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
-    double kkt_prev, defect = HUGE_VAL;   /* defect: the iterate's, from its QP */
+    double kkt_prev, defect = HUGE_VAL;   /* defect: max defect of the last iteration's iterate */
     step_slope sl;
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
