@@ -134,6 +134,27 @@ def test_field_problems_take_the_exact_step_after_a_rejected_one(name, i, tmp_pa
     assert sol.iterations <= 30, sol.iterations
 
 
+# Field problems (seed 1, n = 200) whose exact QPs, tried again after each rejection,
+# took the method of multipliers (200-330 factorisations each) and were rejected again:
+# 1680 and 1808 QP iterations in all before the blend stayed for a backed-off number of
+# iterations after such a QP; 763 and 688 after.
+MULTIPLIER_QPS_REJECTED = (("light", 106), ("light", 140))
+
+
+@pytest.mark.parametrize("name, i", MULTIPLIER_QPS_REJECTED)
+def test_field_problems_back_off_from_rejected_multiplier_qps(name, i, tmp_path_factory,
+                                                             neo_build):
+    """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point no
+    worse than IPOPT's in at most 1000 QP iterations."""
+    cfg, planner = _planner(name, tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
+    ref = solve_ovs(cfg, x0, xg, P, t_f)
+    assert ref.success, f"problem {i}: IPOPT {ref.status}"
+    sol = binding.Planner(planner.L).solve(x0, xg, P, t_f)
+    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    assert sol.qp_iterations <= 1000, sol.qp_iterations
+
+
 # Field problems (seed 1, n = 200) that neither solver solves: t_f at 0.93-1.07x the
 # estimated minimum, the goal out of reach of the linearisations.  Before the elastic QP
 # came first after an out-of-reach step, every SQP iteration ran the terminal-mode

@@ -719,6 +719,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
     int exact = 0, exact_qp, slow = 0, cut = 0, eqp_skip = 0, eqp_wait = 0;
+    int mm_skip = 0, mm_wait = 0;   /* back-off of exact QPs that needed the multipliers */
     int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
     double kkt_prev, defect = HUGE_VAL;   /* defect: max defect of the last iteration's iterate */
@@ -735,6 +736,13 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (newton && it > 0 && grow)   /* the Newton Hessian's weight recovers after a full step */
             p->theta = p->theta > 0.0 ? (p->theta < 0.25 ? 4.0 * p->theta : 1.0) : THETA_MIN;
+        if (newton && mm_wait > 0 && p->theta == 1.0) {
+            /* the last exact QP took the method of multipliers (200-300 factorisations)
+             * and its step was rejected: the blend stays for the next 1, 2, 4, ...
+             * iterations that would try it again */
+            p->theta = 0.25;
+            --mm_wait;
+        }
         if ((s = linearize(p, newton && !elastic, have == (newton && !elastic))) != 0) return s;
         have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
@@ -811,6 +819,12 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             double th = p->theta;
             if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
             cut = th == 1.0 && s == TAVN_QP_SINGULAR && defect <= CUT_FEAS;
+            if (th == 1.0 && s == TAVN_QP_SINGULAR && p->qp.fallback == 2) {   /* multipliers */
+                mm_skip = mm_skip ? 2 * mm_skip : 1;
+                mm_wait = mm_skip;
+            } else if (th == 1.0 && s == TAVN_OK) {
+                mm_skip = 0;
+            }
             while (s == TAVN_QP_SINGULAR && th > 0.0) {
                 th = th > THETA_MIN ? 0.25 * th : 0.0;
                 p->theta = th;
