@@ -712,14 +712,35 @@ static int descent(const tavn_planner *p)
     return r.D - mu * r.dl1 < 0.0;
 }
 
+/* A try that keeps failing backs off: after its k-th failure in a row the next 2^(k-1)
+ * chances to try it are skipped; a success resets it. */
+typedef struct {
+    int skip, wait;
+} backoff;
+
+static void backoff_result(backoff *b, int ok)
+{
+    b->skip = ok ? 0 : (b->skip ? 2 * b->skip : 1);
+    b->wait = b->skip;
+}
+
+/* 1 (and one chance used up) while the back-off skips */
+static int backoff_skips(backoff *b)
+{
+    if (b->wait <= 0) return 0;
+    --b->wait;
+    return 1;
+}
+
 /* The SQP from the iterate in p->x, p->u (x_0 = x0, x_N = the goal set): TAVN_OK when
  * converged, else why not; newton: take Newton steps from the first iteration. */
 static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
-    int exact = 0, exact_qp, slow = 0, cut = 0, eqp_skip = 0, eqp_wait = 0;
-    int mm_skip = 0, mm_wait = 0;   /* back-off of exact QPs that needed the multipliers */
+    int exact = 0, exact_qp, slow = 0, cut = 0;
+    backoff eqp_bo = {0, 0}, mm_bo = {0, 0};   /* the exact step after a cut; exact QPs
+                                                * that needed the multipliers */
     int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
     double kkt_prev, defect = HUGE_VAL;   /* defect: max defect of the last iteration's iterate */
@@ -736,13 +757,11 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (newton && it > 0 && grow)   /* the Newton Hessian's weight recovers after a full step */
             p->theta = p->theta > 0.0 ? (p->theta < 0.25 ? 4.0 * p->theta : 1.0) : THETA_MIN;
-        if (newton && mm_wait > 0 && p->theta == 1.0) {
+        if (newton && p->theta == 1.0 && backoff_skips(&mm_bo))
             /* the last exact QP took the method of multipliers (200-300 factorisations)
              * and its step was rejected: the blend stays for the next 1, 2, 4, ...
              * iterations that would try it again */
             p->theta = 0.25;
-            --mm_wait;
-        }
         if ((s = linearize(p, newton && !elastic, have == (newton && !elastic))) != 0) return s;
         have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
@@ -775,10 +794,8 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             }
         }
         elastic = !reach;
-        if (reach && cut && eqp_wait > 0 && p->theta == 1.0) {   /* its last tries failed: wait */
-            --eqp_wait;
-            cut = 0;
-        }
+        if (reach && cut && p->theta == 1.0 && backoff_skips(&eqp_bo))
+            cut = 0;   /* its last tries failed: wait */
         if (newton && (p->theta < 1.0 || cut) && it > 0 && NSC == 0) {
             /* the blend is in use, or the last exact QP was rejected at a feasible
              * iterate (cut): first the exact Newton step on the last QP's active set,
@@ -797,10 +814,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             p->qp_iter += 1;
             eqp = s == TAVN_OK && descent(p);
             p->theta = th;
-            if (th == 1.0) {
-                eqp_skip = eqp ? 0 : (eqp_skip ? 2 * eqp_skip : 1);
-                eqp_wait = eqp_skip;
-            }
+            if (th == 1.0) backoff_result(&eqp_bo, eqp);
             if (!eqp) {
                 if ((s = linearize(p, 1, 1)) != 0) return s;
                 terminal_weight(p, c, NEWTON_TERMINAL_WEIGHT);
@@ -819,12 +833,10 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             double th = p->theta;
             if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
             cut = th == 1.0 && s == TAVN_QP_SINGULAR && defect <= CUT_FEAS;
-            if (th == 1.0 && s == TAVN_QP_SINGULAR && p->qp.fallback == 2) {   /* multipliers */
-                mm_skip = mm_skip ? 2 * mm_skip : 1;
-                mm_wait = mm_skip;
-            } else if (th == 1.0 && s == TAVN_OK) {
-                mm_skip = 0;
-            }
+            if (th == 1.0 && s == TAVN_QP_SINGULAR && p->qp.fallback == 2)   /* multipliers */
+                backoff_result(&mm_bo, 0);
+            else if (th == 1.0 && s == TAVN_OK)
+                backoff_result(&mm_bo, 1);
             while (s == TAVN_QP_SINGULAR && th > 0.0) {
                 th = th > THETA_MIN ? 0.25 * th : 0.0;
                 p->theta = th;
