@@ -85,13 +85,16 @@ def test_field_problems_c_used_to_fail(vehicle):
         _is_kkt_point_no_worse_than_ipopt(cfg, planner.solve(x0, xg, P, t_f), ref, x0, xg)
 
 
-def _field_problem_solved(name, i, tmp_path_factory, neo_build):
-    """(C solution, IPOPT's) of field problem i (seed 1, n = 200) for vehicle name, cold;
-    IPOPT must solve it and C converge to a KKT point no worse than IPOPT's."""
+def _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=False):
+    """(C solution, IPOPT's) of field problem i (seed 1, n = 200) for vehicle name, cold
+    (fresh: by a new planner, with no earlier solution to time-scale); IPOPT must solve it
+    and C converge to a KKT point no worse than IPOPT's."""
     cfg, planner = _planner(name, tmp_path_factory, neo_build)
     x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
     ref = solve_ovs(cfg, x0, xg, P, t_f)
     assert ref.success, f"problem {i}: IPOPT {ref.status}"
+    if fresh:
+        planner = binding.Planner(planner.L)
     planner.reset()
     sol = planner.solve(x0, xg, P, t_f)
     _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
@@ -146,12 +149,7 @@ def test_field_problems_back_off_from_rejected_multiplier_qps(name, i, tmp_path_
                                                              neo_build):
     """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point no
     worse than IPOPT's in at most 1000 QP iterations."""
-    cfg, planner = _planner(name, tmp_path_factory, neo_build)
-    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
-    ref = solve_ovs(cfg, x0, xg, P, t_f)
-    assert ref.success, f"problem {i}: IPOPT {ref.status}"
-    sol = binding.Planner(planner.L).solve(x0, xg, P, t_f)
-    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    sol, _ = _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True)
     assert sol.qp_iterations <= 1000, sol.qp_iterations
 
 
