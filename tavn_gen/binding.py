@@ -257,7 +257,7 @@ def qp_structs(nx: int, nu: int):
 
     class Header(ctypes.Structure):
         _fields_ = [("N", ctypes.c_int), ("max_iter", ctypes.c_int), ("terminal", ctypes.c_int),
-                    ("c", d * nx), ("factored", ctypes.c_int), ("iter", ctypes.c_int),
+                    ("nonconvex", ctypes.c_int), ("c", d * nx), ("factored", ctypes.c_int), ("iter", ctypes.c_int),
                     ("factorizations", ctypes.c_int), ("fallback", ctypes.c_int),
                     ("nu", d * nx), ("M", d * (nx * nx)), ("piv", ctypes.c_int * nx),
                     ("hist", ctypes.c_ulonglong * 16), ("nhist", ctypes.c_int),
@@ -380,6 +380,12 @@ class QP:
         f = self.L.fn("qp_sc_penalty")
         f.restype = ctypes.c_double
         return float(f(ctypes.byref(self.h)))
+
+    def set_nonconvex(self, on: bool = True):
+        """Declare the Hessian possibly indefinite off the free inputs (tavn_qp.nonconvex):
+        a terminal-mode solve that neither the active set nor the interior point's bound
+        set settles then ends as TAVN_QP_SINGULAR instead of the method of multipliers."""
+        self.h.nonconvex = 1 if on else 0
 
     def solve(self, dx0) -> int:
         """Returns the status (0 or a solve outcome); API errors raise."""

@@ -137,20 +137,23 @@ def test_field_problems_take_the_exact_step_after_a_rejected_one(name, i, tmp_pa
     assert sol.iterations <= 30, sol.iterations
 
 
-# Field problems (seed 1, n = 200) whose exact QPs, tried again after each rejection,
-# took the method of multipliers (200-330 factorisations each) and were rejected again:
-# 1680 and 1808 QP iterations in all before the blend stayed for a backed-off number of
-# iterations after such a QP; 763 and 688 after.
-MULTIPLIER_QPS_REJECTED = (("light", 106), ("light", 140))
+# Field problems (seed 1, n = 200) whose Newton QPs (exact or blended Hessian) took the
+# method of multipliers (30-330 factorisations each) after the interior point had
+# converged to a bound set the exact active set did not confirm, and whose steps the SQP
+# then mostly rejected: 1680 and 1808 QP iterations in all (light) before the blend
+# stayed for a backed-off number of iterations after such a QP; 763, 688 and 428 (quad
+# #89) after that; 114, 152 and 157 since such a QP ends as not convex
+# (tavn_qp.nonconvex) without the multipliers.
+NONCONVEX_NEWTON_QPS = (("light", 106), ("light", 140), ("quad", 89))
 
 
-@pytest.mark.parametrize("name, i", MULTIPLIER_QPS_REJECTED)
-def test_field_problems_back_off_from_rejected_multiplier_qps(name, i, tmp_path_factory,
-                                                             neo_build):
+@pytest.mark.parametrize("name, i", NONCONVEX_NEWTON_QPS)
+def test_field_problems_end_nonconvex_newton_qps_without_the_multipliers(
+        name, i, tmp_path_factory, neo_build):
     """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point no
-    worse than IPOPT's in at most 1000 QP iterations."""
+    worse than IPOPT's in at most 250 QP iterations."""
     sol, _ = _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True)
-    assert sol.qp_iterations <= 1000, sol.qp_iterations
+    assert sol.qp_iterations <= 250, sol.qp_iterations
 
 
 # Field problems (seed 1, n = 200) that neither solver solves: t_f at 0.93-1.07x the

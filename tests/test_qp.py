@@ -353,6 +353,33 @@ def test_terminal_with_many_active_bounds(lib, seed):
     assert check_kkt(sol, st, N, dx0, terminal=x) >= 20
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_nonconvex_flag_keeps_the_convex_terminal_solutions(lib, seed):
+    """The same QPs as test_terminal_with_many_active_bounds, declared possibly
+    indefinite (tavn_qp.nonconvex): the flag only replaces the method of multipliers, so
+    these convex QPs, which the interior point and the exact active set settle, get the
+    same dense KKT solution of an optimal set, with the same iterations."""
+    rng = np.random.default_rng(900 + seed)
+    N = 30
+    st = random_lq(rng, N, bound_scale=1.0)
+    for s in st:
+        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
+    dx0 = 2.0 * rng.normal(size=NX)
+    x = reachable_target(rng, st, N, dx0, spread=3.0, shrink=0.95)
+    sols = []
+    for flag in (False, True):
+        qp = binding.QP(lib, N, max_iter=50)
+        load(qp, st)
+        qp.set_terminal(x)
+        qp.set_nonconvex(flag)
+        assert qp.solve(dx0) == 0
+        sols.append(qp.solution())
+    plain, flagged = sols
+    assert flagged["fallback"] == 3 and flagged["iter"] == plain["iter"]
+    assert np.array_equal(flagged["act"], plain["act"])
+    assert check_kkt(flagged, st, N, dx0, terminal=x) >= 20
+
+
 def _fixed_of(act, st, N):
     return {(k, i): (st[k]["lb"][i] if act[k, i] < 0 else st[k]["ub"][i])
             for k in range(N) for i in range(NU) if act[k, i]}

@@ -491,6 +491,7 @@ static int linearize(tavn_planner *p, int newton, int have)
     double th = newton ? p->theta : 0.0;
     if (!have && (s = evaluate(p, p->x, p->u, newton ? EVAL_NEWTON : EVAL_GN, p->lam)) != 0)
         return s;
+    p->qp.nonconvex = th > 0.0;   /* Gauss-Newton QPs are convex: the QP must solve them */
     for (k = 0; k <= N; ++k) {
         tavn_qp_stage *c = &p->st[k];
         const double *r, *J;
@@ -739,8 +740,8 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
     int exact = 0, exact_qp, slow = 0, cut = 0;
-    backoff eqp_bo = {0, 0}, mm_bo = {0, 0};   /* the exact step after a cut; exact QPs
-                                                * that needed the multipliers */
+    backoff eqp_bo = {0, 0}, nc_bo = {0, 0};   /* the exact step after a cut; exact QPs
+                                                * found not convex */
     int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
     double kkt_prev, defect = HUGE_VAL;   /* defect: max defect of the last iteration's iterate */
@@ -757,10 +758,10 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         }
         if (newton && it > 0 && grow)   /* the Newton Hessian's weight recovers after a full step */
             p->theta = p->theta > 0.0 ? (p->theta < 0.25 ? 4.0 * p->theta : 1.0) : THETA_MIN;
-        if (newton && p->theta == 1.0 && backoff_skips(&mm_bo))
-            /* the last exact QP took the method of multipliers (200-300 factorisations)
-             * and its step was rejected: the blend stays for the next 1, 2, 4, ...
-             * iterations that would try it again */
+        if (newton && p->theta == 1.0 && backoff_skips(&nc_bo))
+            /* the last exact QP's interior point (~10 factorisations) found the Hessian
+             * not convex on its bound set (tavn_qp.nonconvex): the blend stays for the
+             * next 1, 2, 4, ... iterations that would try it again */
             p->theta = 0.25;
         if ((s = linearize(p, newton && !elastic, have == (newton && !elastic))) != 0) return s;
         have = -1;
@@ -833,10 +834,10 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             double th = p->theta;
             if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
             cut = th == 1.0 && s == TAVN_QP_SINGULAR && defect <= CUT_FEAS;
-            if (th == 1.0 && s == TAVN_QP_SINGULAR && p->qp.fallback == 2)   /* multipliers */
-                backoff_result(&mm_bo, 0);
+            if (th == 1.0 && s == TAVN_QP_SINGULAR && p->qp.fallback == 7)   /* not convex */
+                backoff_result(&nc_bo, 0);
             else if (th == 1.0 && s == TAVN_OK)
-                backoff_result(&mm_bo, 1);
+                backoff_result(&nc_bo, 1);
             while (s == TAVN_QP_SINGULAR && th > 0.0) {
                 th = th > THETA_MIN ? 0.25 * th : 0.0;
                 p->theta = th;

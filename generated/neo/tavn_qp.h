@@ -16,7 +16,10 @@
  * (Mehrotra predictor-corrector: one Riccati factorisation and two solves per iteration,
  * at most 30 iterations) whose bound set starts the exact active set again, and if that
  * fails the method of multipliers on dx_N = c (inner box QPs without it), finished by an
- * exact solve of the final active set.  An interior point that loses the terminal
+ * exact solve of the final active set (with nonconvex set, the multipliers are not run:
+ * a bound set that the interior point converged to and the exact solve of that set does
+ * not reproduce shows a Hessian that is not convex there, TAVN_QP_SINGULAR; their
+ * 30-300 factorisations gave steps the planner mostly rejected).  An interior point that loses the terminal
  * constraint, or does not converge, ends the solve as unreachable
  * (TAVN_QP_TERMINAL_SINGULAR): the multipliers never solved such a QP, at hundreds of
  * iterations each, so a QP's work stays bounded.
@@ -102,6 +105,11 @@ typedef struct tavn_qp {
     int N;
     int max_iter;          /* active-set iterations (factorisations after the first) */
     int terminal;          /* 1: enforce dx_N = c */
+    int nonconvex;         /* 1: the Hessian may be indefinite off the free inputs (an
+                            * exact or blended Newton Hessian): a terminal-mode QP whose
+                            * interior point converged to a bound set that the exact active
+                            * set does not confirm is not convex there, and ends as
+                            * TAVN_QP_SINGULAR (fallback 7) instead of the multipliers */
     double c[TAVN_NX];
     int factored;          /* factorisation valid for the stages' act[] */
     /* statistics of the last solve */
@@ -109,7 +117,8 @@ typedef struct tavn_qp {
     int factorizations;
     int fallback;          /* 0 none, 1 primal active set (cycling), 2 multipliers on nu
                             * (terminal), 3 interior point then active set (terminal; the
-                            * interior point alone when it failed: unreachable);
+                            * interior point alone when it failed: unreachable), 7 the
+                            * interior point, its bound set not confirmed (nonconvex);
                             * with state rows: 6 exact finish from the last classification,
                             * 5 interior point then exact finish, 4 interior point alone */
     double nu[TAVN_NX];

@@ -26,6 +26,7 @@ int tavn_qp_setup(tavn_qp *qp, int N, int max_iter)
     qp->N = N;
     qp->max_iter = max_iter;
     qp->terminal = 0;
+    qp->nonconvex = 0;
     qp->factored = 0;
     qp->iter = 0;
     qp->factorizations = 0;
@@ -1677,11 +1678,19 @@ int tavn_qp_solve_factored(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
         }
     }
     if (qp->terminal && (s == CYCLE || s == TAVN_QP_TERMINAL_SINGULAR || s == TAVN_QP_MAX_ITER)) {
-        /* the primal-dual sets wandered (often to nearly every bound): the multiplier
-         * method starts from the free set instead */
+        /* the primal-dual sets wandered (often to nearly every bound, where dx_N/dnu is
+         * singular): the next solve, or the multiplier method, starts from the free set */
         int k, a;
         for (k = 0; k < qp->N; ++k)
             for (a = 0; a < NU; ++a) st[k].act[a] = 0;
+        qp->factored = 0;
+        if (qp->nonconvex) {
+            /* the interior point converged (the barrier kept its reduced Hessians convex)
+             * to a bound set whose exact solve is not its solution: the Hessian is not
+             * convex on that face (see tavn_qp.nonconvex) */
+            qp->fallback = 7;
+            return TAVN_QP_SINGULAR;
+        }
         s = dual_newton(qp, st, dx0);
     }
     return s;
@@ -1732,7 +1741,8 @@ int tavn_qp_check_state(const tavn_qp *qp, const tavn_qp_stage *st, int N, int m
 {
     int i, j, k;
     if (!qp || !st) return TAVN_ERR_NULL;
-    if (qp->N != N || qp->max_iter != max_iter || (qp->terminal & ~1) || (qp->factored & ~1)
+    if (qp->N != N || qp->max_iter != max_iter || (qp->terminal & ~1) || (qp->nonconvex & ~1)
+        || (qp->factored & ~1)
         || qp->nhist < 0 || qp->nhist > TAVN_QP_HIST * (max_iter + 2)
         || qp->nsc < 0 || qp->nsc > TAVN_QP_NSC_MAX || (qp->nsc > 0 && !qp->sc))
         return TAVN_ERR_CORRUPT;

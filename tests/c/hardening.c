@@ -172,6 +172,9 @@ static void corrupted_structs(void)
     tavn_planner_init(&pl);
     pl.qp.max_iter = -3;
     CHECK(tavn_planner_reset(&pl) == TAVN_ERR_CORRUPT, "planner max_iter");
+    tavn_planner_init(&pl);
+    pl.qp.nonconvex = 3;
+    CHECK(tavn_planner_solve(&pl, X0, XG, TARGET, 6.6) == TAVN_ERR_CORRUPT, "planner nonconvex");
     /* tracker */
     tavn_tracker_init(&tr);
     tr.qp.N = -5;
