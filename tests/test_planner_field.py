@@ -156,6 +156,40 @@ def test_field_problems_end_nonconvex_newton_qps_without_the_multipliers(
     assert sol.qp_iterations <= 250, sol.qp_iterations
 
 
+# Field problems (seed 1, n = 200) where every cold start ended at an infeasible
+# iterate with no step descending the merit (the terminal gap 0.68 m, out of reach of the
+# linearisations there): quad #17, which IPOPT solves (f = 70339), was solved only by
+# the planner that had just solved #16 (its solution time-scaled: start 4), a fresh one
+# failed.  A feasibility restoration (least input change onto the linearised goal, its
+# least squares where out of reach) now takes the iterate back to feasibility, and the
+# SQP resumes from there.
+RESTORED = (("quad", 17),)
+
+
+@pytest.mark.parametrize("name, i", RESTORED)
+def test_field_problems_restore_feasibility_after_an_infeasible_stall(name, i,
+                                                                      tmp_path_factory,
+                                                                      neo_build):
+    """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point no
+    worse than IPOPT's."""
+    _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True)
+
+
+def test_field_problem_solved_after_restoration_where_ipopt_fails(tmp_path_factory,
+                                                                  neo_build):
+    """Light #101 (seed 1, n = 200): IPOPT fails (restoration failure, f ~ 1e8); a fresh
+    C planner restores feasibility after its first start's stall and converges to a
+    feasible plan (defects and goal to 1e-9), its objective 400x below IPOPT's last."""
+    cfg, planner = _planner("light", tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[101]
+    ref = solve_ovs(cfg, x0, xg, P, t_f)
+    assert not ref.success
+    sol = binding.Planner(planner.L).solve(x0, xg, P, t_f)
+    assert sol.status == binding.OK, sol.message
+    assert sol.objective < 1e-2 * ref.objective
+    assert_feasible_plan(cfg, sol, x0, xg, t_f / cfg.planner.N)
+
+
 # Field problems (seed 1, n = 200) that neither solver solves: t_f at 0.93-1.07x the
 # estimated minimum, the goal out of reach of the linearisations.  Before the elastic QP
 # came first after an out-of-reach step, every SQP iteration ran the terminal-mode

@@ -25,6 +25,10 @@
  * first iteration.
  *
  * Starts: a start runs while it makes progress, up to the whole budget; one that stalls
+ * at an infeasible iterate (no step descends the merit) first restores feasibility, once
+ * per solve (Gauss-Newton steps that keep only the input weights, onto the linearised
+ * goal or, out of its reach, towards it in least squares, while each removes >= 5 % of
+ * the defects and goal gap) and the SQP resumes from there; a start that still stalls
  * (line search, a failed QP) is not a failure but a reason to try the next, in this order: the warm start (if any), the
  * cold start, the cold start with the yaw held towards the target, the PBVS poses, and
  * the last converged solution time-scaled to the new t_f (if any).  The image residual is

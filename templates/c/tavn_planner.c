@@ -25,6 +25,9 @@
 #define SLOW_STEPS 2        /* ... this many in a row: Newton Hessians with the full substeps */
 #define OUT_OF_REACH 0.5    /* elastic QP leaving this fraction of the terminal gap: still unreachable */
 #define DECREMENT_TOL 1e-13 /* Newton decrement (relative) below the merit's rounding: converged */
+#define RESTORE_ITER 20     /* feasibility restoration: Gauss-Newton steps on the defects alone */
+#define RESTORE_GAP_WEIGHT 1e6  /* its terminal-gap weight when the goal is out of reach (R: 2-150) */
+#define RESTORE_PROGRESS 0.05   /* least fraction of the infeasibility a restoration step removes */
 #define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
@@ -1036,6 +1039,62 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
     return TAVN_OK;
 }
 
+/* Feasibility restoration, after a start ended at an infeasible iterate where no step
+ * of the SQP decreases the merit (the objective drew the iterates where the steps that
+ * meet the linearised dynamics and goal no longer reduce the true defects by enough to
+ * pay for it): Gauss-Newton linearisations whose QP keeps only the input weights (the
+ * least input change, in R's metric, that meets the linearised dynamics and goal), the
+ * line search on the l1 infeasibility alone.  TAVN_OK at a feasible iterate (CUT_FEAS),
+ * from which the SQP resumes; the iterations count against the budget. */
+static int restore(tavn_planner *p, const double *x0, int budget)
+{
+    static const double zero[NX] = {0};
+    int it, k, i, ls, s;
+    double dprev = HUGE_VAL;
+    for (it = 0; it < RESTORE_ITER; ++it) {
+        double d0, dt, dmax, alpha = 1.0, c[NX];
+        if (over_budget(p, it, budget)) break;
+        if ((s = linearize(p, 0, 0)) != 0) return s;
+        d0 = defects_evaluated(p->x, p->fx, &dmax) + terminal_gap(p, p->x[N], &dt);
+        if (d0 <= CUT_FEAS) {
+            p->iter0 += it;
+            return TAVN_OK;
+        }
+        /* a step that removes less than RESTORE_PROGRESS of the infeasibility: the goal
+         * is out of reach from here (the field problems that neither solver solves:
+         * 0.1-2 %; the one restored: 12-70 % per step) */
+        if (d0 > (1.0 - RESTORE_PROGRESS) * dprev) break;
+        dprev = d0;
+        for (k = 0; k <= N; ++k) {
+            memset(p->st[k].Q, 0, sizeof p->st[k].Q);
+            memset(p->st[k].q, 0, sizeof p->st[k].q);
+            if (k < N) memset(p->st[k].r, 0, sizeof p->st[k].r);
+        }
+        for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
+        tavn_qp_set_terminal(&p->qp, c);
+        terminal_weight(p, c, 0.0);
+        s = tavn_qp_solve(&p->qp, p->st, zero);
+        p->qp_iter += p->qp.iter;
+        if (s == TAVN_QP_TERMINAL_SINGULAR) {
+            /* the goal out of this linearisation's reach: the gap's least squares */
+            tavn_qp_set_terminal(&p->qp, 0);
+            terminal_weight(p, c, RESTORE_GAP_WEIGHT);
+            s = tavn_qp_solve(&p->qp, p->st, zero);
+            p->qp_iter += p->qp.iter;
+        }
+        if (s && s != TAVN_QP_MAX_ITER) break;
+        for (ls = 0; ls <= MAX_BACKTRACK; ++ls, alpha *= 0.5) {
+            if (trial_point(p, x0, alpha, EVAL_STEP, 1)) continue;
+            if (trial_infeasibility(p, &dmax) <= (1.0 - ARMIJO * alpha) * d0) break;
+        }
+        if (ls > MAX_BACKTRACK) break;
+        memcpy(p->x, p->xt, sizeof p->x);
+        memcpy(p->u, p->ut, sizeof p->u);
+    }
+    p->iter0 += it;
+    return TAVN_PLANNER_LINESEARCH;
+}
+
 /* The start of index st (N_STARTS, see tavn_planner.h; 0, the warm start, is in p->x
  * already) into p->x, p->u; 0 when it does not exist. */
 static int start_guess(tavn_planner *p, const double *x0, double t_f, int st)
@@ -1084,7 +1143,7 @@ static int loses_target(const tavn_planner *p, const double *x0)
 int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                        const double *target_w, double t_f)
 {
-    int s = valid(p), k, i, st, last = TAVN_PLANNER_MAX_ITER_REACHED, budget;
+    int s = valid(p), k, i, st, last = TAVN_PLANNER_MAX_ITER_REACHED, budget, restored = 0;
     if (s) return s;
     p->iter = p->qp_iter = 0;
     p->start = -1;
@@ -1122,6 +1181,11 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         p->lam_warm = 0;
         s = sqp(p, x0, newton, budget);
         p->iter0 = p->iter;
+        if (s == TAVN_PLANNER_LINESEARCH && p->defect > CUT_FEAS && !restored++
+            && restore(p, x0, budget) == TAVN_OK) {
+            s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
+            p->iter0 = p->iter;
+        }
         if (s == TAVN_OK && !loses_target(p, x0)) {
             memcpy(p->xs, p->x, sizeof p->xs);
             memcpy(p->us, p->u, sizeof p->us);
