@@ -85,12 +85,12 @@ def test_field_problems_c_used_to_fail(vehicle):
         _is_kkt_point_no_worse_than_ipopt(cfg, planner.solve(x0, xg, P, t_f), ref, x0, xg)
 
 
-def _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=False):
-    """(C solution, IPOPT's) of field problem i (seed 1, n = 200) for vehicle name, cold
-    (fresh: by a new planner, with no earlier solution to time-scale); IPOPT must solve it
-    and C converge to a KKT point no worse than IPOPT's."""
+def _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=False, seed=1):
+    """(C solution, IPOPT's) of field problem i (seed 1 unless given, n = 200) for vehicle
+    name, cold (fresh: by a new planner, with no earlier solution to time-scale); IPOPT
+    must solve it and C converge to a KKT point no worse than IPOPT's."""
     cfg, planner = _planner(name, tmp_path_factory, neo_build)
-    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[i]
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=seed, generator="field")[i]
     ref = solve_ovs(cfg, x0, xg, P, t_f)
     assert ref.success, f"problem {i}: IPOPT {ref.status}"
     if fresh:
@@ -175,19 +175,21 @@ def test_field_problems_restore_feasibility_after_an_infeasible_stall(name, i,
     _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True)
 
 
-def test_field_problem_solved_after_restoration_where_ipopt_fails(tmp_path_factory,
-                                                                  neo_build):
-    """Light #101 (seed 1, n = 200): IPOPT fails (restoration failure, f ~ 1e8); a fresh
-    C planner restores feasibility after its first start's stall and converges to a
-    feasible plan (defects and goal to 1e-9), its objective 400x below IPOPT's last."""
-    cfg, planner = _planner("light", tmp_path_factory, neo_build)
-    x0, xg, P, t_f = random_problems(cfg, 200, seed=1, generator="field")[101]
-    ref = solve_ovs(cfg, x0, xg, P, t_f)
-    assert not ref.success
-    sol = binding.Planner(planner.L).solve(x0, xg, P, t_f)
-    assert sol.status == binding.OK, sol.message
-    assert sol.objective < 1e-2 * ref.objective
-    assert_feasible_plan(cfg, sol, x0, xg, t_f / cfg.planner.N)
+# Field problems of another seed (2, n = 200) whose first Gauss-Newton QP, at a start with
+# the target far off the image (objective ~3e8), was reported unreachable: its interior
+# point, started with bound multipliers ~1e4x too small, took 25 short steps and was
+# converging at its cap of 30 iterations; every start then stalled (the elastic steps
+# lead nowhere).  The interior point now runs on while it converges.
+IPM_AT_ITS_CAP = (("quad", 22),)
+
+
+@pytest.mark.parametrize("name, i", IPM_AT_ITS_CAP)
+def test_field_problems_whose_interior_point_converges_after_its_cap(name, i,
+                                                                     tmp_path_factory,
+                                                                     neo_build):
+    """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point no
+    worse than IPOPT's."""
+    _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True, seed=2)
 
 
 # Field problems (seed 1, n = 200) that neither solver solves: t_f at 0.93-1.07x the

@@ -26,7 +26,7 @@
 #define OUT_OF_REACH 0.5    /* elastic QP leaving this fraction of the terminal gap: still unreachable */
 #define DECREMENT_TOL 1e-13 /* Newton decrement (relative) below the merit's rounding: converged */
 #define RESTORE_ITER 20     /* feasibility restoration: Gauss-Newton steps on the defects alone */
-#define RESTORE_GAP_WEIGHT 1e6  /* its terminal-gap weight when the goal is out of reach (R: 2-150) */
+#define RESTORE_GAP_WEIGHT 1e6  /* its terminal-gap weight, the goal out of reach (R: 2-150) */
 #define RESTORE_PROGRESS 0.05   /* least fraction of the infeasibility a restoration step removes */
 #define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 

@@ -1085,8 +1085,14 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
  * (and Q, q) are restored on return. */
 #define IPM_MAX_ITER 60
 /* with the terminal constraint and no rows: 99 % of the solves that converge take <= 24
- * iterations (med 11; 2800 field QPs), the ones that end unreachable 17-51 (med 27) */
+ * iterations (med 11; 2800 field QPs), the ones that end unreachable 17-51 (med 27).  One
+ * that is still converging there (its last step >= IPM_EXTEND_ALPHA of the way) runs on to
+ * IPM_MAX_ITER: where the image term's gradient is ~1e8 (a target far off the image at the
+ * start) the bound multipliers start ~1e4x too small, the first ~25 steps are short
+ * (alpha ~0.01) and the solve converges only after the cap; such QPs were reported
+ * unreachable (field problems of seed 2: 9 more solved of 600) */
 #define IPM_MAX_ITER_TERMINAL 30
+#define IPM_EXTEND_ALPHA 0.5
 #define IPM_TAU 0.995
 /* Start of the bound multipliers, times 1 + |r| (no state rows).  The multipliers of the
  * inputs at their bounds carry the image term's gradient through the dynamics, far above
@@ -1363,7 +1369,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
 {
     int N = qp->N, k, a, it, s = TAVN_OK, j, m = 2 * N * NU;
     int max_iter = qp->terminal && qp->nsc == 0 ? IPM_MAX_ITER_TERMINAL : IPM_MAX_ITER;
-    double mu = 0.0, scale = 1.0, res = HUGE_VAL, dres = 1.0;
+    double mu = 0.0, scale = 1.0, res = HUGE_VAL, dres = 1.0, last_alpha = 0.0;
     double mu_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_MU : IPM_FINISH);
     double res_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_RES : IPM_FINISH);
     double dres_tol = qp->nsc == 0 ? 1e-9 : (resume ? 1e-10 : IPM_FINISH);
@@ -1405,7 +1411,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
         }
     }
     mu = ipm_gap(qp, st) / (double)m;
-    for (it = 0; it < max_iter; ++it) {
+    for (it = 0; it < max_iter || (it < IPM_MAX_ITER && last_alpha >= IPM_EXTEND_ALPHA); ++it) {
         double alpha, mu_aff, sigma;
         /* the iterate: du in d, dx in the rows' x */
         for (k = 0; k < N; ++k)
@@ -1430,6 +1436,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
         solve_primal(qp, st, dx0, 0);
         alpha = ipm_sweep(qp, st, IPM_RATIO, 0, sigma * mu, IPM_TAU, 0.0);
         res = ipm_sweep(qp, st, IPM_TAKE, 0, sigma * mu, 0.0, alpha);
+        last_alpha = alpha;
         dres *= 1.0 - alpha;
         if (qp->nsc > 0) simulate(qp, st, dx0);   /* dx of the damped du */
         qp->iter++;
@@ -1445,7 +1452,8 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
     }
     qp->factored = 0;
     if (s) return s;
-    if (it == max_iter) return TAVN_QP_MAX_ITER;
+    if (it >= max_iter && !(mu <= mu_tol * scale && res <= res_tol && dres <= dres_tol))
+        return TAVN_QP_MAX_ITER;
     /* the bound set of the interior solution: a bound is active where its slack is
      * smaller than its multiplier */
     for (k = 0; k < N; ++k)

@@ -14,13 +14,14 @@
  * method with projected face steps (monotone objective); with the terminal constraint,
  * a failed or cycling solve first runs a primal-dual interior point on the bounds
  * (Mehrotra predictor-corrector: one Riccati factorisation and two solves per iteration,
- * at most 30 iterations) whose bound set starts the exact active set again, and if that
+ * at most 30 iterations, up to 60 while its steps still go >= half the way) whose bound
+ * set starts the exact active set again, and if that
  * fails the method of multipliers on dx_N = c (inner box QPs without it), finished by an
  * exact solve of the final active set (with nonconvex set, the multipliers are not run:
  * a bound set that the interior point converged to and the exact solve of that set does
  * not reproduce shows a Hessian that is not convex there, TAVN_QP_SINGULAR; their
- * 30-300 factorisations gave steps the planner mostly rejected).  An interior point that loses the terminal
- * constraint, or does not converge, ends the solve as unreachable
+ * 30-300 factorisations gave steps the planner mostly rejected).  An interior point that
+ * loses the terminal constraint, or does not converge, ends the solve as unreachable
  * (TAVN_QP_TERMINAL_SINGULAR): the multipliers never solved such a QP, at hundreds of
  * iterations each, so a QP's work stays bounded.
  * The terminal constraint uses the affine dependence on its multiplier nu (9 extra
