@@ -156,40 +156,28 @@ def test_field_problems_end_nonconvex_newton_qps_without_the_multipliers(
     assert sol.qp_iterations <= 250, sol.qp_iterations
 
 
-# Field problems (seed 1, n = 200) where every cold start ended at an infeasible
-# iterate with no step descending the merit (the terminal gap 0.68 m, out of reach of the
-# linearisations there): quad #17, which IPOPT solves (f = 70339), was solved only by
-# the planner that had just solved #16 (its solution time-scaled: start 4), a fresh one
-# failed.  A feasibility restoration (least input change onto the linearised goal, its
-# least squares where out of reach) now takes the iterate back to feasibility, and the
-# SQP resumes from there.
-RESTORED = (("quad", 17),)
+# Field problems that IPOPT solves and only a planner with an earlier solution (or none)
+# solved, as (vehicle, problem, seed):
+# - seed 1, quad #17: every cold start ended at an infeasible iterate with no step
+#   descending the merit (the terminal gap 0.68 m, out of reach of the linearisations
+#   there); the planner that had just solved #16 solved it from that solution
+#   time-scaled (start 4), a fresh one failed.  A feasibility restoration (least input
+#   change onto the linearised goal, its least squares where out of reach) now takes the
+#   iterate back to feasibility, and the SQP resumes from there.
+# - seed 2, quad #22: the first Gauss-Newton QP, at a start with the target far off the
+#   image (objective ~3e8), was reported unreachable: its interior point, started with
+#   bound multipliers ~1e4x too small, took 25 short steps and was converging at its cap
+#   of 30 iterations; every start then stalled.  The interior point now runs on while it
+#   converges.
+SOLVED_BY_A_FRESH_PLANNER = (("quad", 17, 1), ("quad", 22, 2))
 
 
-@pytest.mark.parametrize("name, i", RESTORED)
-def test_field_problems_restore_feasibility_after_an_infeasible_stall(name, i,
-                                                                      tmp_path_factory,
-                                                                      neo_build):
+@pytest.mark.parametrize("name, i, seed", SOLVED_BY_A_FRESH_PLANNER)
+def test_field_problems_solved_by_a_fresh_planner(name, i, seed, tmp_path_factory,
+                                                  neo_build):
     """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point no
     worse than IPOPT's."""
-    _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True)
-
-
-# Field problems of another seed (2, n = 200) whose first Gauss-Newton QP, at a start with
-# the target far off the image (objective ~3e8), was reported unreachable: its interior
-# point, started with bound multipliers ~1e4x too small, took 25 short steps and was
-# converging at its cap of 30 iterations; every start then stalled (the elastic steps
-# lead nowhere).  The interior point now runs on while it converges.
-IPM_AT_ITS_CAP = (("quad", 22),)
-
-
-@pytest.mark.parametrize("name, i", IPM_AT_ITS_CAP)
-def test_field_problems_whose_interior_point_converges_after_its_cap(name, i,
-                                                                     tmp_path_factory,
-                                                                     neo_build):
-    """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point no
-    worse than IPOPT's."""
-    _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True, seed=2)
+    _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True, seed=seed)
 
 
 # Field problems (seed 1, n = 200) that neither solver solves: t_f at 0.93-1.07x the

@@ -331,18 +331,23 @@ def test_partial_refactorisation_equals_full(lib, seed, terminal):
         np.testing.assert_allclose(part[name], v, rtol=1e-13, atol=1e-13, err_msg=name)
 
 
+def _terminal_lq_many_bounds(seed, N=30):
+    """Tight bounds and a reachable terminal target over N stages: (stages, dx0, target)."""
+    rng = np.random.default_rng(900 + seed)
+    st = random_lq(rng, N, bound_scale=1.0)
+    for s in st:
+        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
+    dx0 = 2.0 * rng.normal(size=NX)
+    return st, dx0, reachable_target(rng, st, N, dx0, spread=3.0, shrink=0.95)
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_terminal_with_many_active_bounds(lib, seed):
     """Tight bounds and a terminal target over 30 stages: the primal-dual active set
     wanders, the interior-point fallback (fallback 3) finds the bound set and the exact
     active-set solve finishes; the result is the dense KKT solution of an optimal set."""
-    rng = np.random.default_rng(900 + seed)
     N = 30
-    st = random_lq(rng, N, bound_scale=1.0)
-    for s in st:
-        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
-    dx0 = 2.0 * rng.normal(size=NX)
-    x = reachable_target(rng, st, N, dx0, spread=3.0, shrink=0.95)
+    st, dx0, x = _terminal_lq_many_bounds(seed, N)
     qp = binding.QP(lib, N, max_iter=50)
     load(qp, st)
     qp.set_terminal(x)
@@ -359,13 +364,8 @@ def test_nonconvex_flag_keeps_the_convex_terminal_solutions(lib, seed):
     indefinite (tavn_qp.nonconvex): the flag only replaces the method of multipliers, so
     these convex QPs, which the interior point and the exact active set settle, get the
     same dense KKT solution of an optimal set, with the same iterations."""
-    rng = np.random.default_rng(900 + seed)
     N = 30
-    st = random_lq(rng, N, bound_scale=1.0)
-    for s in st:
-        s["A"] = np.eye(NX) + 0.05 * rng.normal(size=(NX, NX))
-    dx0 = 2.0 * rng.normal(size=NX)
-    x = reachable_target(rng, st, N, dx0, spread=3.0, shrink=0.95)
+    st, dx0, x = _terminal_lq_many_bounds(seed, N)
     sols = []
     for flag in (False, True):
         qp = binding.QP(lib, N, max_iter=50)
