@@ -380,6 +380,38 @@ def test_nonconvex_flag_keeps_the_convex_terminal_solutions(lib, seed):
     assert check_kkt(flagged, st, N, dx0, terminal=x) >= 20
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_interior_point_starts_from_the_last_multipliers(lib, seed):
+    """The many-bounds terminal QPs with a state gradient 1000x larger (bound multipliers
+    ~1e3-1e4, far above the start 10 (1 + |r|)): solved once, then perturbed (q 2 %
+    larger) and solved again from the free set in the same stages, the interior point
+    starts from the kept multipliers' scale and needs fewer iterations than a fresh solve
+    of the perturbed QP; both are the dense KKT solution of an optimal set."""
+    N = 30
+    st, dx0, x = _terminal_lq_many_bounds(seed, N)
+    for s in st:
+        s["q"] = 1e3 * s["q"]
+    st2 = [dict(s, q=1.02 * s["q"]) for s in st]
+    fresh = binding.QP(lib, N, max_iter=50)
+    load(fresh, st2)
+    fresh.set_terminal(x)
+    assert fresh.solve(dx0) == 0
+    cold = fresh.solution()
+    qp = binding.QP(lib, N, max_iter=50)
+    load(qp, st)
+    qp.set_terminal(x)
+    assert qp.solve(dx0) == 0
+    load(qp, st2)
+    for k in range(N):
+        qp.st[k].act[:] = [0] * NU
+    assert qp.solve(dx0) == 0
+    warm = qp.solution()
+    assert cold["fallback"] == 3 and warm["fallback"] == 3
+    assert warm["iter"] < cold["iter"], (warm["iter"], cold["iter"])
+    for sol in (cold, warm):
+        check_kkt(sol, st2, N, dx0, terminal=x)
+
+
 def _fixed_of(act, st, N):
     return {(k, i): (st[k]["lb"][i] if act[k, i] < 0 else st[k]["ub"][i])
             for k in range(N) for i in range(NU) if act[k, i]}

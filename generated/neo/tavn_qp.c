@@ -1094,6 +1094,12 @@ static int dual_newton(tavn_qp *qp, tavn_qp_stage *st, const double *dx0)
 #define IPM_MAX_ITER_TERMINAL 30
 #define IPM_EXTEND_ALPHA 0.5
 #define IPM_TAU 0.995
+/* In terminal mode (no rows) a bound multiplier starts at the larger of that and the
+ * last interior point's (kept in the stage: the SQP's QPs share their multipliers' scale,
+ * ~1e3-1e5 where the image term's gradient runs through the dynamics): field problems,
+ * total time -4 / -9 / -5 % (light / quad / neo), p95 -8 to -17 %, same successes; seed 2
+ * and 3 p95/p99 -10 to -25 % on quad; unless above IPM_Z_KEEP_MAX (a corrupted value). */
+#define IPM_Z_KEEP_MAX 1e12
 /* Start of the bound multipliers, times 1 + |r| (no state rows).  The multipliers of the
  * inputs at their bounds carry the image term's gradient through the dynamics, far above
  * |r|: a start 10x higher saves the first, short steps, and its barrier term keeps more of
@@ -1367,9 +1373,9 @@ static double ipm_gap(const tavn_qp *qp, const tavn_qp_stage *st)
  * tight tolerance; else from the start below, with state rows only to IPM_FINISH. */
 static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int resume)
 {
-    int N = qp->N, k, a, it, s = TAVN_OK, j, m = 2 * N * NU;
+    int N = qp->N, k, a, it, s = TAVN_OK, j, m = 2 * N * NU, keep;
     int max_iter = qp->terminal && qp->nsc == 0 ? IPM_MAX_ITER_TERMINAL : IPM_MAX_ITER;
-    double mu = 0.0, scale = 1.0, res = HUGE_VAL, dres = 1.0, last_alpha = 0.0;
+    double mu = 0.0, scale = 1.0, res = HUGE_VAL, dres = 1.0, last_alpha = 0.0, z0;
     double mu_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_MU : IPM_FINISH);
     double res_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_RES : IPM_FINISH);
     double dres_tol = qp->nsc == 0 ? 1e-9 : (resume ? 1e-10 : IPM_FINISH);
@@ -1384,7 +1390,12 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
             if (resume) { c->du[a] = c->d[a]; continue; }
             c->du[a] = 0.5 * (c->lb[a] + c->ub[a]);
             c->sl[a] = c->su[a] = w > 2e-2 ? 0.5 * w : 1e-2;
-            c->zl[a] = c->zu[a] = (1.0 + fabs(c->r[a])) * (qp->nsc == 0 ? IPM_Z0 : 1.0);
+            z0 = (1.0 + fabs(c->r[a])) * (qp->nsc == 0 ? IPM_Z0 : 1.0);
+            /* terminal mode: the last interior point's multiplier where it is larger */
+            keep = qp->nsc == 0 && qp->terminal && c->zl[a] < IPM_Z_KEEP_MAX
+                   && c->zu[a] < IPM_Z_KEEP_MAX;   /* (false for NaN) */
+            c->zl[a] = keep && c->zl[a] > z0 ? c->zl[a] : z0;
+            c->zu[a] = keep && c->zu[a] > z0 ? c->zu[a] : z0;
         }
     }
     if (qp->nsc > 0) {
