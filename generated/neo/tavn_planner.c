@@ -552,6 +552,19 @@ static void terminal_weight(tavn_planner *p, const double *c, double rho)
     }
 }
 
+/* The QP without the terminal constraint, its gap to c penalised by rho (the elastic QP:
+ * Gauss-Newton steps towards a goal out of the linearisation's reach). */
+static int solve_elastic(tavn_planner *p, const double *c, double rho)
+{
+    static const double zero[NX] = {0};
+    int s;
+    tavn_qp_set_terminal(&p->qp, 0);
+    terminal_weight(p, c, rho);
+    s = tavn_qp_solve(&p->qp, p->st, zero);
+    p->qp_iter += p->qp.iter;
+    return s;
+}
+
 /* ||H Δw||∞ over the free components: the stationarity residual of the NLP at the
  * iterate with the QP's multipliers (exact for the Gauss-Newton Lagrangian). */
 static double stationarity(const tavn_planner *p)
@@ -780,10 +793,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
              * skipped (their interior point would run to its cap to find that out: 30
              * factorisations per iteration on the field problems both solvers fail) */
             double gap = 0.0, cmax = 0.0;
-            tavn_qp_set_terminal(&p->qp, 0);
-            terminal_weight(p, c, ELASTIC_WEIGHT);
-            s = tavn_qp_solve(&p->qp, p->st, zero);
-            p->qp_iter += p->qp.iter;
+            s = solve_elastic(p, c, ELASTIC_WEIGHT);
             for (i = 0; i < NX; ++i) {
                 if (fabs(p->st[N].dx[i] - c[i]) > gap) gap = fabs(p->st[N].dx[i] - c[i]);
                 if (fabs(c[i]) > cmax) cmax = fabs(c[i]);
@@ -871,10 +881,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         if (s == TAVN_QP_TERMINAL_SINGULAR) {
             /* elastic mode: the goal is not reachable from this linearisation with the
              * free controls; penalise the terminal gap instead and keep iterating */
-            tavn_qp_set_terminal(&p->qp, 0);
-            terminal_weight(p, c, ELASTIC_WEIGHT);
-            s = tavn_qp_solve(&p->qp, p->st, zero);
-            p->qp_iter += p->qp.iter;
+            s = solve_elastic(p, c, ELASTIC_WEIGHT);
             elastic = 1;
         }
         if (s && s != TAVN_QP_MAX_ITER) return s;
@@ -1077,10 +1084,7 @@ static int restore(tavn_planner *p, const double *x0, int budget)
         p->qp_iter += p->qp.iter;
         if (s == TAVN_QP_TERMINAL_SINGULAR) {
             /* the goal out of this linearisation's reach: the gap's least squares */
-            tavn_qp_set_terminal(&p->qp, 0);
-            terminal_weight(p, c, RESTORE_GAP_WEIGHT);
-            s = tavn_qp_solve(&p->qp, p->st, zero);
-            p->qp_iter += p->qp.iter;
+            s = solve_elastic(p, c, RESTORE_GAP_WEIGHT);
         }
         if (s && s != TAVN_QP_MAX_ITER) break;
         for (ls = 0; ls <= MAX_BACKTRACK; ++ls, alpha *= 0.5) {
