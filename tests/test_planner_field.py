@@ -243,3 +243,28 @@ def test_light_bench_problems_converge_superlinearly_again(tmp_path_factory):
         sol = planner.solve(x0, xg, P, t_f)
         _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
         assert sol.iterations <= 60, (i, sol.iterations)
+
+
+# Bench problems (seed 1 of `bench planner --random 200`) whose blended Newton steps
+# crawled near a feasible iterate while the exact Hessian was not convex: with the blend's
+# weight quartered per failed QP (theta = 0.25 most of the way) they took 69, 39 and 38
+# (light) and 39 (quad) SQP iterations; with the finer factor 0.7 near feasibility 37, 24,
+# 27 and 27.
+BLENDED_CRAWLS = (("light", 125, 50), ("light", 1, 30), ("light", 146, 32), ("quad", 197, 32))
+
+
+@pytest.mark.parametrize("name, i, max_iter", BLENDED_CRAWLS)
+def test_bench_problems_near_feasibility_keep_the_largest_convex_blend(name, i, max_iter,
+                                                                       tmp_path_factory,
+                                                                       neo_build):
+    """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point of the
+    same NLP no worse than IPOPT's within max_iter SQP iterations (below the count with
+    the quartered blend)."""
+    cfg, planner = _planner(name, tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=1)[i]
+    ref = solve_ovs(cfg, x0, xg, P, t_f)
+    assert ref.success, f"problem {i}: IPOPT {ref.status}"
+    planner = binding.Planner(planner.L)
+    sol = planner.solve(x0, xg, P, t_f)
+    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    assert sol.iterations <= max_iter, (i, sol.iterations)

@@ -17,6 +17,9 @@
 #define NEWTON_SWITCH 1e30 /* KKT level for Newton steps: from the 2nd iteration (theta blends to GN) */
 #define FEAS_TOL 1e-10      /* max |dynamics defect| and |x_N - x_goal| at convergence */
 #define THETA_MIN 0.02     /* Newton-Hessian weight below which the Hessian is Gauss-Newton */
+#define THETA_STEP_FAR 0.25 /* the blend's factor per failed QP (and 1/x per full step) ... */
+#define THETA_STEP_NEAR 0.7 /* ... and once the iterate's max defect is <= THETA_NEAR */
+#define THETA_NEAR 1e-3
 #define NEWTON_TERMINAL_WEIGHT 1e7  /* convexifies the Riccati tail (solution unchanged) */
 #define ELASTIC_WEIGHT 1e4  /* terminal penalty (relative) when the exact terminal QP is singular */
 #define PRECHECK 1e3        /* KKT-test the full step with the plain model when stat² <= this tol */
@@ -760,7 +763,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                                                 * found not convex */
     int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
-    double kkt_prev, defect = HUGE_VAL;   /* defect: max defect of the last iteration's iterate */
+    double kkt_prev, defect = HUGE_VAL, step;   /* defect: max defect of the last iteration's iterate */
     step_slope sl;
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
@@ -772,13 +775,18 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             p->objective = f;
             return TAVN_PLANNER_CUT_SHORT;
         }
+        /* the blend's factor: coarse far from feasibility, where the first QPs' exact
+         * Hessians are far from convex and each failed try costs an interior point;
+         * fine near it, where the largest convex blend keeps the most curvature (the
+         * blended steps converge linearly there, the faster the larger theta) */
+        step = defect <= THETA_NEAR ? THETA_STEP_NEAR : THETA_STEP_FAR;
         if (newton && it > 0 && grow)   /* the Newton Hessian's weight recovers after a full step */
-            p->theta = p->theta > 0.0 ? (p->theta < 0.25 ? 4.0 * p->theta : 1.0) : THETA_MIN;
+            p->theta = p->theta > 0.0 ? (p->theta < step ? p->theta / step : 1.0) : THETA_MIN;
         if (newton && p->theta == 1.0 && backoff_skips(&nc_bo))
             /* the last exact QP's interior point (~10 factorisations) found the Hessian
              * not convex on its bound set (tavn_qp.nonconvex): the blend stays for the
              * next 1, 2, 4, ... iterations that would try it again */
-            p->theta = 0.25;
+            p->theta = step;
         if ((s = linearize(p, newton && !elastic, have == (newton && !elastic))) != 0) return s;
         have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
@@ -842,8 +850,9 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
         if (newton && !eqp) {
             /* a Newton QP that is not convex on the reduced space (a Riccati pivot
              * fails) or whose step does not descend: the Hessian moves towards the
-             * Gauss-Newton one, H = H_GN + theta (H_exact - H_GN), theta quartered
-             * (0 below THETA_MIN: Gauss-Newton); theta grows fourfold again per step */
+             * Gauss-Newton one, H = H_GN + theta (H_exact - H_GN), theta cut by the
+             * step factor (0 below THETA_MIN: Gauss-Newton); it grows by its inverse
+             * again per full step */
             double th = p->theta;
             if (s == TAVN_OK && !descent(p)) s = TAVN_QP_SINGULAR;
             cut = th == 1.0 && s == TAVN_QP_SINGULAR && defect <= CUT_FEAS;
@@ -852,7 +861,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             else if (th == 1.0 && s == TAVN_OK)
                 backoff_result(&nc_bo, 1);
             while (s == TAVN_QP_SINGULAR && th > 0.0) {
-                th = th > THETA_MIN ? 0.25 * th : 0.0;
+                th = th > THETA_MIN ? step * th : 0.0;
                 p->theta = th;
                 if ((s = linearize(p, 1, 1)) != 0) return s;
                 terminal_weight(p, c, NEWTON_TERMINAL_WEIGHT);
