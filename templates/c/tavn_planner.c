@@ -763,7 +763,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                                                 * found not convex */
     int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
     double f, phi0, phi, dl1, dmax, D, alpha, lam, kkt = HUGE_VAL, stat, switch_at = NEWTON_SWITCH, gmax, c[NX];
-    double kkt_prev, defect = HUGE_VAL, step;   /* defect: max defect of the last iteration's iterate */
+    double kkt_prev, defect = HUGE_VAL, theta_step;   /* defect: max defect of the last iteration's iterate */
     step_slope sl;
     f = objective(p, p->x, p->u);
     if (f == HUGE_VAL) return TAVN_NONFINITE_RESULT;
@@ -776,17 +776,19 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             return TAVN_PLANNER_CUT_SHORT;
         }
         /* the blend's factor: coarse far from feasibility, where the first QPs' exact
-         * Hessians are far from convex and each failed try costs an interior point;
-         * fine near it, where the largest convex blend keeps the most curvature (the
-         * blended steps converge linearly there, the faster the larger theta) */
-        step = defect <= THETA_NEAR ? THETA_STEP_NEAR : THETA_STEP_FAR;
+         * Hessians are far from convex (a fine factor there took more SQP iterations on
+         * the field problems and solved fewer); fine near it, where the largest convex
+         * blend keeps the most curvature (the blended steps converge linearly there,
+         * the faster the larger theta) */
+        theta_step = defect <= THETA_NEAR ? THETA_STEP_NEAR : THETA_STEP_FAR;
         if (newton && it > 0 && grow)   /* the Newton Hessian's weight recovers after a full step */
-            p->theta = p->theta > 0.0 ? (p->theta < step ? p->theta / step : 1.0) : THETA_MIN;
+            p->theta = p->theta > 0.0 ? (p->theta < theta_step ? p->theta / theta_step : 1.0)
+                                      : THETA_MIN;
         if (newton && p->theta == 1.0 && backoff_skips(&nc_bo))
             /* the last exact QP's interior point (~10 factorisations) found the Hessian
              * not convex on its bound set (tavn_qp.nonconvex): the blend stays for the
              * next 1, 2, 4, ... iterations that would try it again */
-            p->theta = step;
+            p->theta = theta_step;
         if ((s = linearize(p, newton && !elastic, have == (newton && !elastic))) != 0) return s;
         have = -1;
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
@@ -861,7 +863,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             else if (th == 1.0 && s == TAVN_OK)
                 backoff_result(&nc_bo, 1);
             while (s == TAVN_QP_SINGULAR && th > 0.0) {
-                th = th > THETA_MIN ? step * th : 0.0;
+                th = th > THETA_MIN ? theta_step * th : 0.0;
                 p->theta = th;
                 if ((s = linearize(p, 1, 1)) != 0) return s;
                 terminal_weight(p, c, NEWTON_TERMINAL_WEIGHT);
