@@ -670,12 +670,13 @@ static int trial_point(tavn_planner *p, const double *x0, double alpha, int mode
     return TAVN_OK;
 }
 
-/* l1 dynamics defects plus terminal gap of the trial (xt, its RK4 ends in fx). */
-static double trial_infeasibility(tavn_planner *p, double *dmax)
+/* l1 dynamics defects plus terminal gap of the states X (their RK4 ends in fx: the
+ * iterate after an evaluation, or the trial xt); their largest in *dmax. */
+static double infeasibility(tavn_planner *p, double (*X)[NX], double *dmax)
 {
-    double t, d = defects_evaluated(p->xt, p->fx, dmax);
+    double t, d = defects_evaluated(X, p->fx, dmax);
     if (d == HUGE_VAL) return d;
-    d += terminal_gap(p, p->xt[N], &t);
+    d += terminal_gap(p, X[N], &t);
     if (t > *dmax) *dmax = t;
     return d;
 }
@@ -957,19 +958,19 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                 ft = dt_l1 = HUGE_VAL;   /* rejected: the rollout left the model's domain */
             } else if (mode == EVAL_STEP) {
                 ft = objective(p, p->xt, p->ut);
-                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
+                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : infeasibility(p, p->xt, &dt_max);
                 if (pretest && dt_l1 != HUGE_VAL && armijo(ft + p->mu * dt_l1, phi0, alpha, D)) {
                     if (evaluate(p, p->xt, p->ut, full, p->lamt)) {
                         ft = dt_l1 = HUGE_VAL;
                     } else {
                         ft = objective_evaluated(p, p->xt, p->ut);
-                        dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
+                        dt_l1 = ft == HUGE_VAL ? HUGE_VAL : infeasibility(p, p->xt, &dt_max);
                         have = precheck ? -1 : nx_newton;
                     }
                 }
             } else {
                 ft = objective_evaluated(p, p->xt, p->ut);
-                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : trial_infeasibility(p, &dt_max);
+                dt_l1 = ft == HUGE_VAL ? HUGE_VAL : infeasibility(p, p->xt, &dt_max);
                 have = precheck ? -1 : nx_newton;
             }
             phi = dt_l1 == HUGE_VAL ? HUGE_VAL : ft + p->mu * dt_l1;
@@ -979,11 +980,8 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                 /* the NLP's KKT test at the full step (its multipliers the QP's); when
                  * the merit's decrease is lost in its rounding near a solution, a full
                  * step that lands on a KKT point is taken all the same */
-                double t2;
                 k2 = kkt_at(p, p->xt, p->ut, p->lamt, &g2);
-                defects_evaluated(p->xt, p->fx, &d2);
-                terminal_gap(p, p->xt[N], &t2);
-                if (t2 > d2) d2 = t2;
+                infeasibility(p, p->xt, &d2);
                 stationary = k2 <= TAVN_PLANNER_TOL * (1.0 + g2);
                 ok = ok || (stationary && d2 <= FEAS_TOL);
             }
@@ -1070,10 +1068,10 @@ static int restore(tavn_planner *p, const double *x0, int budget)
     int it, k, i, ls, s;
     double dprev = HUGE_VAL;
     for (it = 0; it < RESTORE_ITER; ++it) {
-        double d0, dt, dmax, alpha = 1.0, c[NX];
+        double d0, dmax, alpha = 1.0, c[NX];
         if (over_budget(p, it, budget)) break;
         if ((s = linearize(p, 0, 0)) != 0) return s;
-        d0 = defects_evaluated(p->x, p->fx, &dmax) + terminal_gap(p, p->x[N], &dt);
+        d0 = infeasibility(p, p->x, &dmax);
         if (d0 <= CUT_FEAS) {
             p->iter0 += it;
             return TAVN_OK;
@@ -1100,7 +1098,7 @@ static int restore(tavn_planner *p, const double *x0, int budget)
         if (s && s != TAVN_QP_MAX_ITER) break;
         for (ls = 0; ls <= MAX_BACKTRACK; ++ls, alpha *= 0.5) {
             if (trial_point(p, x0, alpha, EVAL_STEP, 1)) continue;
-            if (trial_infeasibility(p, &dmax) <= (1.0 - ARMIJO * alpha) * d0) break;
+            if (infeasibility(p, p->xt, &dmax) <= (1.0 - ARMIJO * alpha) * d0) break;
         }
         if (ls > MAX_BACKTRACK) break;
         memcpy(p->x, p->xt, sizeof p->x);

@@ -1373,7 +1373,7 @@ static double ipm_gap(const tavn_qp *qp, const tavn_qp_stage *st)
  * tight tolerance; else from the start below, with state rows only to IPM_FINISH. */
 static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int resume)
 {
-    int N = qp->N, k, a, it, s = TAVN_OK, j, m = 2 * N * NU, keep;
+    int N = qp->N, k, a, it, s = TAVN_OK, j, m = 2 * N * NU, keep, converged = 0;
     int max_iter = qp->terminal && qp->nsc == 0 ? IPM_MAX_ITER_TERMINAL : IPM_MAX_ITER;
     double mu = 0.0, scale = 1.0, res = HUGE_VAL, dres = 1.0, last_alpha = 0.0, z0;
     double mu_tol = qp->nsc == 0 ? 1e-9 : (resume ? IPM_SC_MU : IPM_FINISH);
@@ -1453,7 +1453,10 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
         qp->iter++;
         mu = ipm_gap(qp, st) / (double)m;
         if (!(mu - mu == 0.0)) { s = TAVN_NONFINITE_RESULT; break; }
-        if (mu <= mu_tol * scale && res <= res_tol && dres <= dres_tol) break;
+        if (mu <= mu_tol * scale && res <= res_tol && dres <= dres_tol) {
+            converged = 1;
+            break;
+        }
     }
     ipm_restore(qp, st);
     for (k = 1; k <= N && qp->nsc > 0; ++k) {
@@ -1463,8 +1466,7 @@ static int interior_point(tavn_qp *qp, tavn_qp_stage *st, const double *dx0, int
     }
     qp->factored = 0;
     if (s) return s;
-    if (it >= max_iter && !(mu <= mu_tol * scale && res <= res_tol && dres <= dres_tol))
-        return TAVN_QP_MAX_ITER;
+    if (!converged) return TAVN_QP_MAX_ITER;
     /* the bound set of the interior solution: a bound is active where its slack is
      * smaller than its multiplier */
     for (k = 0; k < N; ++k)
