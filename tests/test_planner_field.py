@@ -85,12 +85,14 @@ def test_field_problems_c_used_to_fail(vehicle):
         _is_kkt_point_no_worse_than_ipopt(cfg, planner.solve(x0, xg, P, t_f), ref, x0, xg)
 
 
-def _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=False, seed=1):
-    """(C solution, IPOPT's) of field problem i (seed 1 unless given, n = 200) for vehicle
-    name, cold (fresh: by a new planner, with no earlier solution to time-scale); IPOPT
-    must solve it and C converge to a KKT point no worse than IPOPT's."""
+def _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=False, seed=1,
+                          generator="field"):
+    """(C solution, IPOPT's) of problem i of the generator (field unless given; seed 1
+    unless given, n = 200) for vehicle name, cold (fresh: by a new planner, with no
+    earlier solution to time-scale); IPOPT must solve it and C converge to a KKT point no
+    worse than IPOPT's."""
     cfg, planner = _planner(name, tmp_path_factory, neo_build)
-    x0, xg, P, t_f = random_problems(cfg, 200, seed=seed, generator="field")[i]
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=seed, generator=generator)[i]
     ref = solve_ovs(cfg, x0, xg, P, t_f)
     assert ref.success, f"problem {i}: IPOPT {ref.status}"
     if fresh:
@@ -260,11 +262,6 @@ def test_bench_problems_near_feasibility_keep_the_largest_convex_blend(name, i, 
     """Each of them: IPOPT solves it and a fresh C planner converges to a KKT point of the
     same NLP no worse than IPOPT's within max_iter SQP iterations (below the count with
     the quartered blend)."""
-    cfg, planner = _planner(name, tmp_path_factory, neo_build)
-    x0, xg, P, t_f = random_problems(cfg, 200, seed=1)[i]
-    ref = solve_ovs(cfg, x0, xg, P, t_f)
-    assert ref.success, f"problem {i}: IPOPT {ref.status}"
-    planner = binding.Planner(planner.L)
-    sol = planner.solve(x0, xg, P, t_f)
-    _is_kkt_point_no_worse_than_ipopt(cfg, sol, ref, x0, xg)
+    sol, _ = _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True,
+                                   generator="bench")
     assert sol.iterations <= max_iter, (i, sol.iterations)
