@@ -265,3 +265,22 @@ def test_bench_problems_near_feasibility_keep_the_largest_convex_blend(name, i, 
     sol, _ = _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True,
                                    generator="bench")
     assert sol.iterations <= max_iter, (i, sol.iterations)
+
+
+# Field problems (generator seed, index) whose steps, from nearly feasible iterates, were
+# cut by the line search to 1/4 and below iteration after iteration (the rolled-out full
+# step's terminal miss growing ~quadratically with the step): cut short at the budget of
+# 150 SQP iterations (light seed 3 #40, quad seed 2 #60) or 148 (light seed 2 #161), where
+# IPOPT converges in 27-34.  The rolled-out full step after three such steps, taken
+# without the merit test, leads out of the crawl: 42, 79 and 30 iterations.
+CRAWLS = (("light", 3, 40, 60), ("quad", 2, 60, 110), ("light", 2, 161, 60))
+
+
+@pytest.mark.parametrize("name, seed, i, max_iter", CRAWLS)
+def test_field_crawls_end_by_a_nonmonotone_full_step(name, seed, i, max_iter,
+                                                     tmp_path_factory, neo_build):
+    """Each of them: IPOPT solves it and a fresh C planner converges (not cut short) to a
+    KKT point of the same NLP no worse than IPOPT's within max_iter SQP iterations."""
+    sol, _ = _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True,
+                                   seed=seed)
+    assert sol.status == 0 and sol.iterations <= max_iter, (i, sol.status, sol.iterations)

@@ -31,6 +31,13 @@
 #define RESTORE_ITER 20     /* feasibility restoration: Gauss-Newton steps on the defects alone */
 #define RESTORE_GAP_WEIGHT 1e6  /* its terminal-gap weight, the goal out of reach (R: 2-150) */
 #define RESTORE_PROGRESS 0.05   /* least fraction of the infeasibility a restoration step removes */
+/* A crawl: CRAWL_STEPS steps in a row of at most CRAWL_ALPHA from nearly feasible iterates
+ * (max defect <= THETA_NEAR).  The next rolled-out full step is then taken without the
+ * merit test, a nonmonotone step as in the watchdog technique (Chamberlain et al.), but
+ * not undone: undoing it when the merit was not below the iterate's before it within 5,
+ * 10 or 20 iterations solved fewer field problems than keeping it */
+#define CRAWL_ALPHA 0.25
+#define CRAWL_STEPS 3
 #define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
@@ -759,7 +766,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
 {
     static const double zero[NX] = {0};
     int s, k, i, it, ls, have = -1, polish = 0, precheck, done = 0, eqp, grow = 1, linear_ok = 1;
-    int exact = 0, exact_qp, slow = 0, cut = 0;
+    int exact = 0, exact_qp, slow = 0, cut = 0, crawl = 0;
     backoff eqp_bo = {0, 0}, nc_bo = {0, 0};   /* the exact step after a cut; exact QPs
                                                 * found not convex */
     int elastic = 0, reach;   /* elastic: the last step was the elastic QP's */
@@ -974,7 +981,8 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
                 have = precheck ? -1 : nx_newton;
             }
             phi = dt_l1 == HUGE_VAL ? HUGE_VAL : ft + p->mu * dt_l1;
-            ok = phi != HUGE_VAL && (armijo(phi, phi0, alpha, D)
+            ok = phi != HUGE_VAL && ((crawl >= CRAWL_STEPS && ls == 1)   /* out of a crawl */
+                                     || armijo(phi, phi0, alpha, D)
                                      || (alpha == 1.0 && phi <= phi0 && D > -1e-14 * (1.0 + fabs(phi0))));
             if (precheck && ls == 0 && phi != HUGE_VAL) {
                 /* the NLP's KKT test at the full step (its multipliers the QP's); when
@@ -1021,6 +1029,7 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
             }
         }
         if (done) break;
+        crawl = alpha <= CRAWL_ALPHA && dmax <= THETA_NEAR ? crawl + 1 : 0;
         grow = alpha == 1.0;
         exact = grow && ls <= MAX_BACKTRACK && exact_qp;
         linear_ok = ls == 0;
