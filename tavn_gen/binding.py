@@ -532,7 +532,8 @@ class Planner:
     @property
     def start_used(self) -> int:
         """The start that produced the last solution (0 warm, 1 cold, 2 yaw towards the
-        target, 3 PBVS poses, 4 time-scaled last solution), -1 for none."""
+        target, 3 PBVS poses, 4 time-scaled last solution, 5 the cold start restored to
+        feasibility first), -1 for none."""
         return int(self._f["start_used"](self._p))
 
     def reset(self):

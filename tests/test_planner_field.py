@@ -284,3 +284,15 @@ def test_field_crawls_end_by_a_nonmonotone_full_step(name, seed, i, max_iter,
     sol, _ = _field_problem_solved(name, i, tmp_path_factory, neo_build, fresh=True,
                                    seed=seed)
     assert sol.status == 0 and sol.iterations <= max_iter, (i, sol.status, sol.iterations)
+
+
+def test_field_problem_near_min_tf_restores_feasibility_from_the_start(tmp_path_factory,
+                                                                       neo_build):
+    """Quad field problem (seed 2) #149, t_f 1.86 s against min_tf 1.65 s: every start's
+    SQP ended in a line search at an infeasible iterate (max defect ~0.95) whose image
+    cost was a third of IPOPT's optimum, and the restoration from there found the goal
+    out of reach.  With the last start (the cold start restored to feasibility first) a
+    fresh C planner converges to a KKT point no worse than IPOPT's."""
+    sol, _ = _field_problem_solved("quad", 149, tmp_path_factory, neo_build, fresh=True,
+                                     seed=2)
+    assert sol.status == 0, sol.status

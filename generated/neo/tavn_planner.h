@@ -150,7 +150,9 @@ int tavn_planner_sizeof(void);
 int tavn_planner_set_budget(tavn_planner *p, int max_iterations, double deadline_us,
                             tavn_planner_clock clock, void *clock_ctx);
 /* The start (0 warm, 1 cold, 2 yaw towards the target, 3 PBVS poses, 4 time-scaled last
- * solution) that produced the last solution, -1 for none. */
+ * solution, 5 the cold start restored to feasibility first, tried when no other start
+ * converged and one stalled at an infeasible iterate) that produced the last solution,
+ * -1 for none. */
 int tavn_planner_start_used(const tavn_planner *p);
 /* Max violation of the config's soft state constraints (m, m/s, rad) by the stored
  * solution (0 without constraints; -1 for an invalid planner).  Above the config's

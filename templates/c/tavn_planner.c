@@ -38,7 +38,8 @@
  * 10 or 20 iterations solved fewer field problems than keeping it */
 #define CRAWL_ALPHA 0.25
 #define CRAWL_STEPS 3
-#define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last */
+#define N_STARTS 5          /* warm, cold, yaw towards the target, PBVS poses, time-scaled last;
+                             * then the cold start restored to feasibility first (index 5) */
 
 int tavn_planner_sizeof(void) { return (int)sizeof(tavn_planner); }
 
@@ -1070,11 +1071,18 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
  * pay for it): Gauss-Newton linearisations whose QP keeps only the input weights (the
  * least input change, in R's metric, that meets the linearised dynamics and goal), the
  * line search on the l1 infeasibility alone.  TAVN_OK at a feasible iterate (CUT_FEAS),
- * from which the SQP resumes; the iterations count against the budget. */
-static int restore(tavn_planner *p, const double *x0, int budget)
+ * from which the SQP resumes; the iterations count against the budget.  A QP that finds
+ * the goal out of reach sets *reach = 0.  exact (the restoration of the last start,
+ * from the cold start): while *reach is 0 its QPs are the elastic QP alone (the
+ * terminal-mode QPs of an unreachable goal run their interior point to its cap first),
+ * and a QP that ends at its iteration cap ends the restoration (on the field problems the
+ * restorations that got there solved every QP; capped ones, 50 iterations each, showed a
+ * goal out of reach).  Else each iteration tries the terminal-mode QP first (a
+ * restoration from a stalled iterate that kept to the elastic QP solved fewer). */
+static int restore(tavn_planner *p, const double *x0, int budget, int *reach, int exact)
 {
     static const double zero[NX] = {0};
-    int it, k, i, ls, s;
+    int it, k, i, ls, s = TAVN_OK;
     double dprev = HUGE_VAL;
     for (it = 0; it < RESTORE_ITER; ++it) {
         double d0, dmax, alpha = 1.0, c[NX];
@@ -1096,15 +1104,17 @@ static int restore(tavn_planner *p, const double *x0, int budget)
             if (k < N) memset(p->st[k].r, 0, sizeof p->st[k].r);
         }
         for (i = 0; i < NX; ++i) c[i] = p->x_goal[i] - p->x[N][i];
-        tavn_qp_set_terminal(&p->qp, c);
-        terminal_weight(p, c, 0.0);
-        s = tavn_qp_solve(&p->qp, p->st, zero);
-        p->qp_iter += p->qp.iter;
-        if (s == TAVN_QP_TERMINAL_SINGULAR) {
-            /* the goal out of this linearisation's reach: the gap's least squares */
-            s = solve_elastic(p, c, RESTORE_GAP_WEIGHT);
+        if (*reach || !exact) {
+            tavn_qp_set_terminal(&p->qp, c);
+            terminal_weight(p, c, 0.0);
+            s = tavn_qp_solve(&p->qp, p->st, zero);
+            p->qp_iter += p->qp.iter;
+            if (s == TAVN_QP_TERMINAL_SINGULAR) *reach = 0;
         }
-        if (s && s != TAVN_QP_MAX_ITER) break;
+        if (s == TAVN_QP_TERMINAL_SINGULAR || (exact && !*reach))
+            /* the goal out of the linearisation's reach: the gap's least squares */
+            s = solve_elastic(p, c, RESTORE_GAP_WEIGHT);
+        if (s && (exact || s != TAVN_QP_MAX_ITER)) break;
         for (ls = 0; ls <= MAX_BACKTRACK; ++ls, alpha *= 0.5) {
             if (trial_point(p, x0, alpha, EVAL_STEP, 1)) continue;
             if (infeasibility(p, p->xt, &dmax) <= (1.0 - ARMIJO * alpha) * d0) break;
@@ -1115,6 +1125,20 @@ static int restore(tavn_planner *p, const double *x0, int budget)
     }
     p->iter0 += it;
     return TAVN_PLANNER_LINESEARCH;
+}
+
+/* A start's fixed ends (x_0 = x0, x_N = the goal) and, with cold, its QPs' active sets
+ * cleared (a warm start with multipliers keeps the last solve's). */
+static void start_ends(tavn_planner *p, const double *x0, int cold)
+{
+    int k, i;
+    if (cold)
+        for (k = 0; k < N; ++k)
+            for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
+    for (i = 0; i < NX; ++i) {
+        p->x[0][i] = x0[i];
+        p->x[N][i] = p->x_goal[i];
+    }
 }
 
 /* The start of index st (N_STARTS, see tavn_planner.h; 0, the warm start, is in p->x
@@ -1165,7 +1189,8 @@ static int loses_target(const tavn_planner *p, const double *x0)
 int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                        const double *target_w, double t_f)
 {
-    int s = valid(p), k, i, st, last = TAVN_PLANNER_MAX_ITER_REACHED, budget, restored = 0;
+    int s = valid(p), i, st, last = TAVN_PLANNER_MAX_ITER_REACHED, budget, restored = 0;
+    int reach = 1, stalled = 0;   /* the goal in reach of the restorations; a start stalled */
     if (s) return s;
     p->iter = p->qp_iter = 0;
     p->start = -1;
@@ -1190,23 +1215,32 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     p->fb = HUGE_VAL;
     p->iter0 = 0;
     p->t_start = p->clock && p->deadline_us > 0.0 ? p->clock(p->clock_ctx) : 0.0;
-    for (st = p->warm ? 0 : 1; st < N_STARTS; ++st) {
+    for (st = p->warm ? 0 : 1; st <= N_STARTS; ++st) {
         int newton = st == 0 && p->lam_warm;
-        if (st > 0 && !start_guess(p, x0, t_f, st)) continue;
-        if (st > 0 || !p->lam_warm)
-            for (k = 0; k < N; ++k)
-                for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
-        for (i = 0; i < NX; ++i) {
-            p->x[0][i] = x0[i];
-            p->x[N][i] = p->x_goal[i];
-        }
+        if (st == N_STARTS && !stalled) break;
+        if (st > 0 && !start_guess(p, x0, t_f, st == N_STARTS ? 1 : st)) continue;
+        start_ends(p, x0, st > 0 || !p->lam_warm);
         p->lam_warm = 0;
-        s = sqp(p, x0, newton, budget);
-        p->iter0 = p->iter;
-        if (s == TAVN_PLANNER_LINESEARCH && p->defect > CUT_FEAS && !restored++
-            && restore(p, x0, budget) == TAVN_OK) {
-            s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
+        if (st == N_STARTS) {
+            /* no start converged and one stalled at an infeasible iterate: the cold start
+             * restored to feasibility first (where the objective drew every start's
+             * iterates away from the feasible set, e.g. a t_f near min_tf), then the SQP */
+            s = restore(p, x0, budget, &reach, 1);
+            p->iter = p->iter0;
+            if (s == TAVN_OK) {
+                s = sqp(p, x0, 0, budget);
+                p->iter0 = p->iter;
+            }
+        } else {
+            s = sqp(p, x0, newton, budget);
             p->iter0 = p->iter;
+            if (s == TAVN_PLANNER_LINESEARCH && p->defect > CUT_FEAS) {
+                stalled = 1;
+                if (!restored++ && restore(p, x0, budget, &reach, 0) == TAVN_OK) {
+                    s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
+                    p->iter0 = p->iter;
+                }
+            }
         }
         if (s == TAVN_OK && !loses_target(p, x0)) {
             memcpy(p->xs, p->x, sizeof p->xs);
