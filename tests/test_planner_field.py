@@ -296,3 +296,20 @@ def test_field_problem_near_min_tf_restores_feasibility_from_the_start(tmp_path_
     sol, _ = _field_problem_solved("quad", 149, tmp_path_factory, neo_build, fresh=True,
                                      seed=2)
     assert sol.status == 0, sol.status
+
+
+@pytest.mark.parametrize("budget", [52, 60])
+def test_budget_ending_in_the_last_restoration_reports_cut_short(budget, tmp_path_factory,
+                                                                 neo_build):
+    """The same problem with a budget that ends while the last start restores feasibility
+    (the earlier starts take ~50 iterations): the solve reports that it was cut short (its
+    best feasible iterate, or the PBVS poses when it has none), not a line-search failure,
+    and keeps to the budget."""
+    cfg, planner = _planner("quad", tmp_path_factory, neo_build)
+    x0, xg, P, t_f = random_problems(cfg, 200, seed=2, generator="field")[149]
+    fresh = binding.Planner(planner.L)
+    fresh.set_budget(budget)
+    sol = fresh.solve(x0, xg, P, t_f)
+    assert sol.status in (binding.PLANNER_CUT_SHORT, binding.PLANNER_CUT_SHORT_FALLBACK), \
+        sol.status
+    assert sol.iterations <= budget, sol.iterations

@@ -1230,6 +1230,8 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             if (s == TAVN_OK) {
                 s = sqp(p, x0, 0, budget);
                 p->iter0 = p->iter;
+            } else if (over_budget(p, 0, budget)) {
+                s = TAVN_PLANNER_CUT_SHORT;   /* the budget ended it: the best iterate kept */
             }
         } else {
             s = sqp(p, x0, newton, budget);
