@@ -58,9 +58,13 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         case 4:
             s = tavn_observer_force(&obs, (flags & 1) ? NULL : f);
             if (s == TAVN_OBSERVER_OK) {
-                double n2 = f[0] * f[0] + f[1] * f[1] + f[2] * f[2];
+                /* |f| with its squares scaled (a plain sum underflows below ~1e-154) */
+                double m = fmax(fabs(f[0]), fmax(fabs(f[1]), fabs(f[2]))), n = 0.0;
                 CHECK(check_finite_vec(f, 3), "force not finite");
-                CHECK(sqrt(n2) <= obs.params.f_max * (1.0 + 1e-12), "|f| above f_max");
+                if (m > 0.0)
+                    n = m * sqrt((f[0] / m) * (f[0] / m) + (f[1] / m) * (f[1] / m)
+                                 + (f[2] / m) * (f[2] / m));
+                CHECK(n <= obs.params.f_max * (1.0 + 1e-12), "|f| above f_max");
             }
             break;
         default:

@@ -105,6 +105,25 @@ def test_nonfinite_input_rejected_state_unchanged(cfg, libpath):
         c.update(np.full(9, np.nan))
 
 
+def test_clamp_holds_for_a_tiny_f_max(cfg, libpath):
+    """|f_ext| <= f_max also where the force's squares underflow (f_max = 1e-160, found by
+    the fuzzer: a plain sum of squares left |f| 2e-4 above it); the norm here is
+    math.hypot, which does not underflow.  A subnormal f_max is refused (status -103)."""
+    import math
+    params = observer_params(cfg, f_max=1e-160)
+    c = CObserver(libpath, params)
+    x = np.r_[8.0, -12.0, 14.0, 0.0, 0.0, 1.918, 0.0, 0.0, 0.0]
+    c.reset(x)
+    for k in range(50):
+        c.predict([0.0, 0.0, 0.0, 9.81])
+        x = x + np.r_[0.0, 0.0, 0.0, 0.3, -0.2, 0.1, 0.0, 0.0, 0.0]
+        c.update(x)
+        f = np.asarray(c.force, dtype=float)
+        assert math.hypot(*f) <= 1e-160 * (1 + 1e-12), (k, f)
+    assert math.hypot(*f) > 0.5e-160    # the clamp was active
+    with pytest.raises(ObserverError, match="status -103"):
+        CObserver(libpath, observer_params(cfg, f_max=1e-310))
+
 def test_api_errors(cfg, libpath):
     lib = ctypes.CDLL(str(libpath))
     lib.tavn_observer_update.argtypes = [ctypes.c_void_p, ctypes.c_void_p]

@@ -54,7 +54,7 @@ typedef struct {
     double init_std_pos;   /* initial std of p (m), > 0 */
     double init_std_vel;   /* initial std of v (m/s), > 0 */
     double init_std_force; /* initial std of d (m/s^2), > 0 */
-    double f_max;          /* clamp on |d| (m/s^2), > 0 */
+    double f_max;          /* clamp on |d| (m/s^2), >= DBL_MIN (a normal double > 0) */
 } tavn_observer_params;
 
 typedef struct {

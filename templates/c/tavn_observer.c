@@ -1,6 +1,7 @@
 /* tavn_observer: disturbance observer (linear Kalman filter); see tavn_observer.h. */
 #include "tavn_observer.h"
 
+#include <float.h>
 #include <math.h>
 
 static int tavn_obs_all_finite(const double *a, int n)
@@ -47,6 +48,26 @@ static int tavn_obs_check(const tavn_observer *obs, int need)
 }
 
 static int tavn_obs_pos(double x) { return isfinite(x) && x > 0.0; }
+
+/* |v| of a 3-vector, its squares scaled so they neither underflow nor overflow (a plain
+ * sum of squares loses the clamp's precision below ~1e-154: |f_ext| then above f_max) */
+static double tavn_obs_norm3(const double *v)
+{
+    double m = 0.0, s = 0.0;
+    int i;
+    for (i = 0; i < 3; ++i) {
+        if (fabs(v[i]) > m) {
+            m = fabs(v[i]);
+        }
+    }
+    if (!(m > 0.0) || !isfinite(m)) {
+        return m;
+    }
+    for (i = 0; i < 3; ++i) {
+        s += (v[i] / m) * (v[i] / m);
+    }
+    return m * sqrt(s);
+}
 static int tavn_obs_nonneg(double x) { return isfinite(x) && x >= 0.0; }
 
 static int tavn_obs_params_ok(const tavn_observer_params *p)
@@ -55,7 +76,7 @@ static int tavn_obs_params_ok(const tavn_observer_params *p)
            tavn_obs_nonneg(p->q_vel) && tavn_obs_nonneg(p->q_force) && tavn_obs_pos(p->r_pos) &&
            tavn_obs_pos(p->r_vel) && tavn_obs_pos(p->init_std_pos) &&
            tavn_obs_pos(p->init_std_vel) && tavn_obs_pos(p->init_std_force) &&
-           tavn_obs_pos(p->f_max);
+           tavn_obs_pos(p->f_max) && p->f_max >= DBL_MIN;
 }
 
 int tavn_observer_init(tavn_observer *obs, const tavn_observer_params *params)
@@ -129,7 +150,7 @@ int tavn_observer_update(tavn_observer *obs, const double x_meas[TAVN_OBSERVER_N
     int st;
     double z[TAVN_OBSERVER_NZ];
     double P[3][3][3];
-    double n2 = 0.0;
+    double fn;
     int i, a, b, c;
     int clamped = 0;
     const tavn_observer_params *p;
@@ -201,11 +222,9 @@ int tavn_observer_update(tavn_observer *obs, const double x_meas[TAVN_OBSERVER_N
             }
         }
     }
-    for (i = 0; i < 3; ++i) {
-        n2 += z[6 + i] * z[6 + i];
-    }
-    if (n2 > p->f_max * p->f_max) {
-        double s = p->f_max / sqrt(n2);
+    fn = tavn_obs_norm3(&z[6]);
+    if (fn > p->f_max) {
+        double s = p->f_max / fn;
         for (i = 0; i < 3; ++i) {
             z[6 + i] *= s;
         }
@@ -387,8 +406,8 @@ const char *tavn_observer_status_string(int status)
     case TAVN_OBSERVER_ERR_NONFINITE:
         return "non-finite input (NaN or Inf); state unchanged";
     case TAVN_OBSERVER_ERR_PARAMS:
-        return "observer params out of range (dt, g, r_*, init_std_*, f_max > 0; "
-               "drag_kd, q_* >= 0)";
+        return "observer params out of range (dt, g, r_*, init_std_*, f_max > 0, f_max >= "
+               "DBL_MIN; drag_kd, q_* >= 0)";
     case TAVN_OBSERVER_ERR_NOT_INITIALISED:
         return "observer not initialised (call init, then reset)";
     case TAVN_OBSERVER_ERR_NUMERIC:
