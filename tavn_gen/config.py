@@ -232,7 +232,8 @@ class ObserverConfig:
     init_std_pos: float = _f(0.0, 1e3, lo_open=True, doc="initial std of p (m)")
     init_std_vel: float = _f(0.0, 1e3, lo_open=True, doc="initial std of v (m/s)")
     init_std_force: float = _f(0.0, 1e3, lo_open=True, doc="initial std of f_ext (m/s^2)")
-    f_max: float = _f(0.0, 100.0, lo_open=True, doc="clamp on |f_ext| (m/s^2)")
+    f_max: float = _f(2.2250738585072014e-308, 100.0,
+                      doc="clamp on |f_ext| (m/s^2); a normal double, as the C observer checks")
 
 
 @dataclass(frozen=True)

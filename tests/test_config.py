@@ -51,6 +51,7 @@ def test_H_explicit():
     ("camera.R_bc", [[1, 0, 0], [0, 1, 0], [0, 0.5, 1]], ["camera.R_bc", "rotation"]),
     ("prefix", "9bad", ["prefix", "C identifier"]),
     ("model.g", KeyError, ["model.g", "missing"]),
+    ("observer.f_max", 1e-310, ["observer.f_max", "allowed [2.22507e-308, 100]"]),  # C: >= DBL_MIN
 ])
 def test_bad_values_name_the_key(path, value, words):
     with pytest.raises(ConfigError) as e:

@@ -48,6 +48,7 @@ static int tavn_obs_check(const tavn_observer *obs, int need)
 }
 
 static int tavn_obs_pos(double x) { return isfinite(x) && x > 0.0; }
+static int tavn_obs_nonneg(double x) { return isfinite(x) && x >= 0.0; }
 
 /* |v| of a 3-vector, its squares scaled so they neither underflow nor overflow (a plain
  * sum of squares loses the clamp's precision below ~1e-154: |f_ext| then above f_max) */
@@ -68,7 +69,6 @@ static double tavn_obs_norm3(const double *v)
     }
     return m * sqrt(s);
 }
-static int tavn_obs_nonneg(double x) { return isfinite(x) && x >= 0.0; }
 
 static int tavn_obs_params_ok(const tavn_observer_params *p)
 {

@@ -1071,7 +1071,8 @@ static int sqp(tavn_planner *p, const double *x0, int newton, int budget)
  * pay for it): Gauss-Newton linearisations whose QP keeps only the input weights (the
  * least input change, in R's metric, that meets the linearised dynamics and goal), the
  * line search on the l1 infeasibility alone.  TAVN_OK at a feasible iterate (CUT_FEAS),
- * from which the SQP resumes; the iterations count against the budget.  A QP that finds
+ * from which the SQP resumes; the iterations count against the budget, and a restoration
+ * that the budget ends returns TAVN_PLANNER_CUT_SHORT (the best iterate kept).  A QP that finds
  * the goal out of reach sets *reach = 0.  exact (the restoration of the last start,
  * from the cold start): while *reach is 0 its QPs are the elastic QP alone (the
  * terminal-mode QPs of an unreachable goal run their interior point to its cap first),
@@ -1086,7 +1087,10 @@ static int restore(tavn_planner *p, const double *x0, int budget, int *reach, in
     double dprev = HUGE_VAL;
     for (it = 0; it < RESTORE_ITER; ++it) {
         double d0, dmax, alpha = 1.0, c[NX];
-        if (over_budget(p, it, budget)) break;
+        if (over_budget(p, it, budget)) {
+            p->iter0 += it;
+            return TAVN_PLANNER_CUT_SHORT;
+        }
         if ((s = linearize(p, 0, 0)) != 0) return s;
         d0 = infeasibility(p, p->x, &dmax);
         if (d0 <= CUT_FEAS) {
@@ -1230,17 +1234,21 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             if (s == TAVN_OK) {
                 s = sqp(p, x0, 0, budget);
                 p->iter0 = p->iter;
-            } else if (over_budget(p, 0, budget)) {
-                s = TAVN_PLANNER_CUT_SHORT;   /* the budget ended it: the best iterate kept */
             }
         } else {
             s = sqp(p, x0, newton, budget);
             p->iter0 = p->iter;
             if (s == TAVN_PLANNER_LINESEARCH && p->defect > CUT_FEAS) {
                 stalled = 1;
-                if (!restored++ && restore(p, x0, budget, &reach, 0) == TAVN_OK) {
-                    s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
-                    p->iter0 = p->iter;
+                if (!restored++) {
+                    int r = restore(p, x0, budget, &reach, 0);
+                    if (r == TAVN_OK) {
+                        s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
+                        p->iter0 = p->iter;
+                    } else if (r == TAVN_PLANNER_CUT_SHORT) {
+                        s = r;
+                        p->iter = p->iter0;
+                    }
                 }
             }
         }
