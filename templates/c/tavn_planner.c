@@ -1194,7 +1194,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
                        const double *target_w, double t_f)
 {
     int s = valid(p), i, st, last = TAVN_PLANNER_MAX_ITER_REACHED, budget, restored = 0;
-    int reach = 1, stalled = 0;   /* the goal in reach of the restorations; a start stalled */
+    int reach = 1;   /* the goal in reach of the restorations */
     if (s) return s;
     p->iter = p->qp_iter = 0;
     p->start = -1;
@@ -1221,7 +1221,7 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
     p->t_start = p->clock && p->deadline_us > 0.0 ? p->clock(p->clock_ctx) : 0.0;
     for (st = p->warm ? 0 : 1; st <= N_STARTS; ++st) {
         int newton = st == 0 && p->lam_warm;
-        if (st == N_STARTS && !stalled) break;
+        if (st == N_STARTS && !restored) break;   /* no start stalled at an infeasible iterate */
         if (st > 0 && !start_guess(p, x0, t_f, st == N_STARTS ? 1 : st)) continue;
         start_ends(p, x0, st > 0 || !p->lam_warm);
         p->lam_warm = 0;
@@ -1238,17 +1238,14 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
         } else {
             s = sqp(p, x0, newton, budget);
             p->iter0 = p->iter;
-            if (s == TAVN_PLANNER_LINESEARCH && p->defect > CUT_FEAS) {
-                stalled = 1;
-                if (!restored++) {
-                    int r = restore(p, x0, budget, &reach, 0);
-                    if (r == TAVN_OK) {
-                        s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
-                        p->iter0 = p->iter;
-                    } else if (r == TAVN_PLANNER_CUT_SHORT) {
-                        s = r;
-                        p->iter = p->iter0;
-                    }
+            if (s == TAVN_PLANNER_LINESEARCH && p->defect > CUT_FEAS && !restored++) {
+                int r = restore(p, x0, budget, &reach, 0);
+                if (r == TAVN_OK) {
+                    s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
+                    p->iter0 = p->iter;
+                } else if (r == TAVN_PLANNER_CUT_SHORT) {
+                    s = r;
+                    p->iter = p->iter0;
                 }
             }
         }
