@@ -49,11 +49,12 @@ sanitize: warnings
 	$(SAN_ENV) build/sanitize/hardening
 
 # bounded fuzz for CI (clang with libFuzzer), 110 s in all: 90 s shared by every
-# fuzz/fuzz_*.c, then 20 s of the runner's MAVLink input path (firmware_host)
+# fuzz/fuzz_*.c, then 20 s of the runner's MAVLink input path (firmware_host); seed 1,
+# so every CI run replays the same input sequence (fuzz-long explores with fresh seeds)
 fuzz-ci: $(STAMP)
-	fuzz/run.sh --budget 90 $(GEN)
+	FUZZ_SEED=1 fuzz/run.sh --budget 90 $(GEN)
 	$(MAKE) -C firmware_host fuzz-parser GEN=$(CURDIR)/$(GEN) OUT=$(CURDIR)/build/fuzz-parser \
-	    FUZZ_SECONDS=20
+	    FUZZ_SECONDS=20 FUZZ_SEED=1
 
 # the longer run of fuzz/README.md (FUZZ_SECONDS per harness, default 1800)
 fuzz-long:

@@ -41,6 +41,7 @@ $(OUT)/tavn_runner: $(RUNNER_MAIN_O) $(RUNNER_OBJS) $(CORE_O) $(GEN_OBJS)
 	$(CC) $(CFLAGS) -o $@ $^ $(LDFLAGS) $(RUNNER_LDLIBS)
 
 # libFuzzer harness of the input path (clang; ASan + UBSan): make fuzz-parser [FUZZ_SECONDS=60]
+# [FUZZ_SEED=N: libFuzzer's random seed, fixed in CI]
 CLANG ?= clang
 FUZZ_SECONDS ?= 60
 FUZZ_SAN = -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
@@ -51,5 +52,6 @@ $(OUT)/fuzz_runner_parser: fuzz_runner_parser.c runner_parse.c runner_inputs.c r
 fuzz-parser: $(OUT)/fuzz_runner_parser
 	@mkdir -p $(OUT)/fuzz-corpus
 	$(PYTHON) fuzz_seeds.py $(OUT)/fuzz-seeds
-	$(OUT)/fuzz_runner_parser -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 \
+	$(OUT)/fuzz_runner_parser -max_total_time=$(FUZZ_SECONDS) $(if $(FUZZ_SEED),-seed=$(FUZZ_SEED)) \
+	    -print_final_stats=1 \
 	    $(OUT)/fuzz-corpus $(OUT)/fuzz-seeds

@@ -13,6 +13,8 @@
 #   /* fuzz-extra-sources: path/a.c path/b.c */
 # (their folders are added to the include path), and checks its invariants with abort().
 # FUZZ_ONLY=fuzz_<name> runs one harness, FUZZ_OUT=DIR builds elsewhere than build/fuzz.
+# FUZZ_SEED=N fixes libFuzzer's random seed (CI: 1), so a run explores the same inputs
+# in the same order on every machine (a faster one further along the same sequence).
 # Exit status: non-zero when a harness fails to build or finds a crash.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -53,7 +55,8 @@ for h in "${harnesses[@]}"; do
         "$out"/obj/*.o -lm -o "$out/$name"
     mkdir -p "$out/corpus/$name" "fuzz/corpus/$name"
     echo "fuzz: running $name for ${secs} s"
-    if ! "$out/$name" -max_total_time="$secs" -timeout=180 -rss_limit_mb=2048 \
+    if ! "$out/$name" -max_total_time="$secs" ${FUZZ_SEED:+-seed="$FUZZ_SEED"} \
+            -timeout=180 -rss_limit_mb=2048 \
             -print_final_stats=1 -artifact_prefix="$out/$name-" \
             "$out/corpus/$name" "fuzz/corpus/$name" >"$out/$name.log" 2>&1; then
         echo "fuzz: $name FAILED (log $out/$name.log, input $out/$name-*)"
