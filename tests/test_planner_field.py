@@ -313,3 +313,25 @@ def test_budget_ending_in_the_last_restoration_reports_cut_short(budget, tmp_pat
     assert sol.status in (binding.PLANNER_CUT_SHORT, binding.PLANNER_CUT_SHORT_FALLBACK), \
         sol.status
     assert sol.iterations <= budget, sol.iterations
+
+
+def test_solve_after_reset_is_the_fresh_planners(vehicle):
+    """A solve after tavn_planner_reset, following other solves, gives what a freshly
+    initialised planner gives (status, iterations, objective and trajectory, bit for bit)
+    wherever the fresh one converges: the reset clears the QP's workspace, so an earlier
+    problem's active sets and interior-point multipliers cannot steer the next (quad seed-1
+    field #31 after #30 took 25 SQP iterations instead of 14 before)."""
+    cfg, planner = vehicle
+    cases = random_problems(cfg, 36, seed=1, generator="field")
+    compared = 0
+    for x0, xg, P, t_f in cases[24:]:
+        planner.reset()
+        a = planner.solve(x0, xg, P, t_f)
+        fresh = binding.Planner(planner.L)
+        b = fresh.solve(x0, xg, P, t_f)
+        if b.status != 0:
+            continue   # a failed cold solve may go on to start 4, the last solution
+        assert (a.status, a.iterations, a.objective) == (b.status, b.iterations, b.objective)
+        assert (a.x == b.x).all() and (a.u == b.u).all()
+        compared += 1
+    assert compared >= 8

@@ -84,16 +84,25 @@ static int valid(const tavn_planner *p)
     return tavn_qp_check_state(&p->qp, p->st, N, TAVN_PLANNER_QP_MAX_ITER);
 }
 
-int tavn_planner_init(tavn_planner *p)
+/* The QP's set-up, its stages and the multipliers cleared: nothing of an earlier solve
+ * (active sets, the interior point's slacks and multipliers) reaches the next. */
+static void clear_qp(tavn_planner *p)
 {
-    int k, i;
-    if (!p) return TAVN_ERR_NULL;
-    memset(p, 0, sizeof *p);
+    memset(p->st, 0, sizeof p->st);
+    memset(p->lam, 0, sizeof p->lam);
     tavn_qp_setup(&p->qp, N, TAVN_PLANNER_QP_MAX_ITER);
     tavn_qp_set_structure(&p->qp, tavn_planner_A_nz, tavn_planner_B_nz);
 #ifdef TAVN_PLANNER_NSC
     tavn_qp_set_state_constraints(&p->qp, p->sc, NSC);
 #endif
+}
+
+int tavn_planner_init(tavn_planner *p)
+{
+    int k, i;
+    if (!p) return TAVN_ERR_NULL;
+    memset(p, 0, sizeof *p);
+    clear_qp(p);
     p->fb = HUGE_VAL;
     p->start = -1;
     for (k = 0; k < N; ++k)
@@ -105,12 +114,11 @@ int tavn_planner_init(tavn_planner *p)
 
 int tavn_planner_reset(tavn_planner *p)
 {
-    int s = valid(p), k, i;
+    int s = valid(p);
     if (s) return s;
     p->warm = 0;
     p->lam_warm = 0;
-    for (k = 0; k < N; ++k)
-        for (i = 0; i < NU; ++i) p->st[k].act[i] = 0;
+    clear_qp(p);
     return TAVN_OK;
 }
 
