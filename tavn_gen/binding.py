@@ -537,7 +537,9 @@ class Planner:
         return int(self._f["start_used"](self._p))
 
     def reset(self):
-        """Drop the warm start: the next solve starts cold (see :meth:`cold_start`)."""
+        """Drop the warm start and clear the QP's workspace: the next solve starts cold
+        (see :meth:`cold_start`) and gives what a fresh planner gives, except that start 4
+        (the last converged solution, time-scaled) is kept for when starts 1-3 fail."""
         self.L.check("planner_reset", self._f["reset"](self._p))
 
     def cold_start(self, x0, x_goal, t_f: float):

@@ -136,7 +136,8 @@ int tavn_planner_set_guess(tavn_planner *p, int k, const double *x, const double
 int tavn_planner_set_disturbance(tavn_planner *p, const double *f_ext);
 /* Drop the warm start and clear the QP's workspace: the next solve starts cold (see
  * tavn_planner_cold_start) and gives what it gives after tavn_planner_init (with the same
- * disturbance and budget), except that start 4 (the last converged solution, time-scaled) is kept for when starts 1-3 fail. */
+ * disturbance and budget), except that start 4 (the last converged solution,
+ * time-scaled) is kept for when starts 1-3 fail. */
 int tavn_planner_reset(tavn_planner *p);
 /* Fill the solution with the cold start for x0, x_goal, t_f (the PBVS line flown with
  * minimum-jerk timing, attitudes and thrust from its acceleration) and drop the warm
