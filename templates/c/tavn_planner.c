@@ -1248,12 +1248,12 @@ int tavn_planner_solve(tavn_planner *p, const double *x0, const double *x_goal,
             p->iter0 = p->iter;
             if (s == TAVN_PLANNER_LINESEARCH && p->defect > CUT_FEAS && !restored++) {
                 int r = restore(p, x0, budget, &reach, 0);
+                p->iter = p->iter0;
                 if (r == TAVN_OK) {
                     s = sqp(p, x0, 0, budget);   /* from the feasible iterate */
                     p->iter0 = p->iter;
                 } else if (r == TAVN_PLANNER_CUT_SHORT) {
                     s = r;
-                    p->iter = p->iter0;
                 }
             }
         }
